@@ -1,0 +1,15 @@
+import json, shutil
+from pathlib import Path
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = ROOT / 'data' / 'refexp-real'
+
+@pytest.fixture
+def ds_copy(tmp_path):
+    "A writable copy of the bundled dataset; returns (folder, raw annotations, save)."
+    d = tmp_path / 'ds'
+    shutil.copytree(DATA, d)
+    raw = json.loads((d / 'annotations.json').read_text())
+    def save(r=None): (d / 'annotations.json').write_text(json.dumps(raw if r is None else r))
+    return d, raw, save
