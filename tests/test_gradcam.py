@@ -1,0 +1,157 @@
+"Tests of refexp_explain.gradcam: colormaps, Grad-CAM against captum, the default scorer, the cache."
+import cv2, matplotlib, numpy as np, pytest, torch
+from refexp_explain.gradcam import (COLORMAPS, ConceptScorer, Design, HeatmapCache, colormap, default_scorer, grad_cam,
+                                    gradcam_cells, heatmap, heatmaps, parse, upsample_cam, preprocess)
+from refexp_explain.data import load_dataset
+from conftest import DATA
+
+# ---------------------------------------------------------------- colormaps
+def _ref_gradcam(v):
+    "ramprs/grad-cam utils.to_heatmap, written out per value."
+    if v <= .25: return (0, 4 * v, 1)
+    if v <= .5: return (0, 1, 2 - 4 * v)
+    if v <= .75: return (4 * v - 2, 1, 0)
+    return (1, 4 - 4 * v, 0)
+
+def test_gradcam_colormap_formula():
+    v = np.linspace(0, 1, 401)
+    got = colormap(v[None], 'gradcam')[0]
+    assert np.allclose(got, [_ref_gradcam(x) for x in v], atol=1e-6)
+    assert colormap(np.zeros((2, 3))).shape == (2, 3, 3) and colormap(np.zeros((2, 3))).dtype == np.float32
+
+def test_opencv_and_mpl_jets():
+    v = np.linspace(0, 1, 256, dtype=np.float32)[None]
+    ref = cv2.applyColorMap(np.rint(v * 255).astype(np.uint8), cv2.COLORMAP_JET)[..., ::-1] / 255
+    assert np.allclose(colormap(v, 'opencv_jet'), ref, atol=1e-6)
+    assert np.allclose(colormap(v, 'mpl_jet'), matplotlib.colormaps['jet'](v)[..., :3], atol=1e-6)
+    assert set(COLORMAPS) == {'gradcam', 'opencv_jet', 'mpl_jet'}
+
+def test_colormap_bad_input():
+    with pytest.raises(ValueError, match='unknown colormap'): colormap(np.zeros((2, 2)), 'viridis')
+    with pytest.raises(ValueError, match='H×W'): colormap(np.zeros((2, 2, 3)))
+    assert colormap(np.array([[-1., 2.]])).min() >= 0  # clipped
+
+# ---------------------------------------------------------------- Grad-CAM
+def test_all_zero_cam_stays_zero():
+    h = grad_cam(torch.zeros(2, 4, 3, 3), lambda a: a.sum((1, 2, 3)), (10, 12))
+    assert h.shape == (2, 10, 12) and (h == 0).all() and not np.isnan(h).any()
+    assert (upsample_cam(np.full((4, 4), 3.), (8, 8)) == 0).all()
+
+def test_upsample_range():
+    h = upsample_cam(np.random.default_rng(0).random((14, 14)), (57, 91))
+    assert h.dtype == np.float32 and h.shape == (57, 91) and np.isclose(h.min(), 0) and np.isclose(h.max(), 1)
+
+@pytest.fixture(scope='module')
+def scorer(): return default_scorer()
+
+@pytest.fixture(scope='module')
+def ds(): return load_dataset(DATA)
+
+@pytest.mark.parametrize('expr,design', [('the red bike leaning on the railing', Design()),
+                                         ('dog on the left with its nose to the ground', Design(priors='add', combine='logmix')),
+                                         ('the white truck on the right', Design(priors='and'))])
+def test_matches_captum_layergradcam(scorer, ds, expr, design):
+    "Our Grad-CAM equals captum's LayerGradCam on the same model, layer (the last conv block's output) and score."
+    from captum.attr import LayerGradCam
+    sc = scorer if design == scorer.design else ConceptScorer(design=design)
+    img = ds.image('darknet_dog')
+    model = sc.model
+    class Wrapped(torch.nn.Module):
+        def __init__(self):
+            super().__init__(); self.layer = torch.nn.Identity()
+        def forward(self, x):
+            return sc.score(self.layer(model.extract_features(x)), [expr] * len(x), [img] * len(x))
+    net = Wrapped()
+    x = preprocess(img, sc.input_size)
+    ref = LayerGradCam(net, net.layer).attribute(x, relu_attributions=True)[:, 0].detach()
+    ours = gradcam_cells(sc.features([img]), lambda a: sc.score(a, [expr], [img]))
+    assert ours.shape == ref.shape == (1, 14, 14)
+    assert ref.abs().max() > 0
+    assert torch.allclose(ours, ref, atol=1e-5, rtol=1e-5), float((ours - ref).abs().max())
+
+# ---------------------------------------------------------------- heatmaps
+def test_heatmap_shape_and_batch(scorer, ds):
+    img = ds.image('darknet_dog')
+    exprs = ['the red bike', 'the dog', 'THE DOG', 'the white truck']
+    hs = heatmaps(img, exprs, scorer)
+    assert len(hs) == 4 and all(h.shape == img.shape[:2] and h.dtype == np.float32 for h in hs)
+    assert all(0 <= h.min() and h.max() <= 1 for h in hs)
+    assert np.allclose(hs[1], hs[2], atol=1e-6)  # case does not matter
+    assert np.allclose(heatmap(img, 'the white truck', scorer), hs[3], atol=1e-5)  # batched = one at a time
+    assert not np.allclose(hs[0], hs[1])
+
+@pytest.mark.parametrize('bad', ['', '   ', '\n\t '])
+def test_empty_expression(scorer, bad):
+    with pytest.raises(ValueError, match='empty expression'): heatmap(np.zeros((32, 32, 3), np.uint8), bad, scorer)
+    with pytest.raises(ValueError, match=r'expressions\[1\]'): heatmaps(np.zeros((32, 32, 3), np.uint8), ['a cup', bad], scorer)
+
+def test_long_non_ascii_unknown_expressions(scorer, ds):
+    img = ds.image('darknet_dog')
+    long = ('the red bike next to the dog and ' * 80)[:2000]
+    assert len(long) == 2000
+    for e in [long, 'le vélo rouge à côté du chien', '红色的自行车', 'zxqvb blorfish', '🚲 !!', '42']:
+        h = heatmap(img, e, scorer)
+        assert h.shape == img.shape[:2] and np.isfinite(h).all()
+
+def test_grayscale_and_tiny_images(scorer, ds):
+    gray = cv2.cvtColor(ds.image('darknet_dog'), cv2.COLOR_RGB2GRAY)
+    h = heatmap(gray, 'the dog', scorer)
+    assert h.shape == gray.shape and np.isfinite(h).all()
+    tiny = np.random.default_rng(0).integers(0, 256, (16, 16, 3), dtype=np.uint8)
+    h = heatmap(tiny, 'the red bike', scorer)
+    assert h.shape == (16, 16) and np.isfinite(h).all()
+
+def test_colour_words_move_the_map(scorer):
+    "On a synthetic image with a red and a blue object, 'the red bike' heats the red one more than 'the blue bike' does."
+    img = np.full((224, 448, 3), 128, np.uint8)
+    cv2.circle(img, (112, 112), 70, (210, 30, 30), -1); cv2.circle(img, (336, 112), 70, (30, 60, 210), -1)
+    red, blue = np.zeros(img.shape[:2], bool), np.zeros(img.shape[:2], bool)
+    red[:, :224], blue[:, 224:] = True, True
+    hr, hb = heatmaps(img, ['the red bike', 'the blue bike'], scorer)
+    assert hr[red].mean() > hr[blue].mean()
+    assert hb[blue].mean() > hb[red].mean()
+    off = ConceptScorer(design=Design(colour=0.0))
+    h0r, h0b = heatmaps(img, ['the red bike', 'the blue bike'], off)
+    assert np.allclose(h0r, h0b, atol=1e-5)  # without the colour term the two are the same bicycle
+
+def test_parse_head_noun_and_relations():
+    p = parse('the furry animal next to the person in the blue jacket')
+    assert p.noun == 'animal' and p.colours == ()
+    p = parse('the woman in the red jacket sitting by the window')
+    assert p.noun == 'woman' and p.colours == ('red',)
+
+# ---------------------------------------------------------------- cache
+class Counting:
+    "The real scorer, counting how often it runs the model."
+    def __init__(self, s): self.s, self.calls = s, 0; self.name, self.version, self.input_size = s.name, s.version, s.input_size
+    def features(self, images): self.calls += 1; return self.s.features(images)
+    def score(self, A, e, i): return self.s.score(A, e, i)
+
+def test_cache_hit_and_miss(scorer, ds, tmp_path):
+    img = ds.image('darknet_dog')
+    cache, sc = HeatmapCache(tmp_path), Counting(scorer)
+    h1 = heatmap(img, 'the dog', sc, cache)
+    assert sc.calls == 1 and cache.misses == 1 and cache.hits == 0 and len(cache) == 1
+    h2 = heatmap(img, 'the dog', sc, cache)
+    assert sc.calls == 1 and cache.hits == 1  # a hit does not run the model
+    assert np.array_equal(h1, h2)  # and returns exactly what the miss computed
+    hs = heatmaps(img, ['the dog', 'the red bike'], sc, cache)
+    assert sc.calls == 2 and cache.hits == 2 and len(cache) == 2 and np.array_equal(hs[0], h1)
+    heatmap(img[:, ::-1], 'the dog', sc, cache)  # other image content: a miss
+    assert sc.calls == 3 and len(cache) == 3
+    other = Counting(ConceptScorer(input_size=224))
+    heatmap(img, 'the dog', other, cache)  # other input size: a miss
+    assert other.calls == 1 and len(cache) == 4
+
+def test_cache_root_from_env(tmp_path, monkeypatch):
+    monkeypatch.setenv('REFEXP_CACHE', str(tmp_path / 'c'))
+    assert HeatmapCache().root == tmp_path / 'c'
+    monkeypatch.delenv('REFEXP_CACHE')
+    assert HeatmapCache().root.name == 'refexp-explain'
+
+def test_corrupt_cache_entry_is_a_miss(scorer, ds, tmp_path):
+    img = ds.image('darknet_dog')
+    cache = HeatmapCache(tmp_path)
+    h = heatmap(img, 'the dog', scorer, cache)
+    p = next((tmp_path / 'heatmaps').glob('*/*.npy')); p.write_bytes(b'garbage')
+    assert np.array_equal(heatmap(img, 'the dog', scorer, cache), h)
