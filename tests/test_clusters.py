@@ -1,0 +1,153 @@
+import numpy as np
+import pytest
+from sklearn.cluster import KMeans
+
+from refexp_explain.regions import Params
+from refexp_explain.clusters import (Candidate, GridKMeans, find_candidates, run_stages, features, xy_scale, cluster_labels,
+                                     kmeans_exact, kmeans_literal, candidates_from_labels, background_of)
+from refexp_explain.regions import components
+
+
+def blob(shape, cy, cx, s, peak):
+    y, x = np.mgrid[:shape[0], :shape[1]]
+    return peak * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * s ** 2))
+
+
+def synth(*blobs, shape=(120, 160)):
+    return np.clip(sum(blob(shape, *b) for b in blobs), 0, 1).astype(np.float32)
+
+
+def inside(c, cy, cx): return c.box[0] <= cx < c.box[2] and c.box[1] <= cy < c.box[3]
+
+
+TWO = synth((40, 40, 12, 1.0), (80, 118, 10, 0.6))
+TOUCH = synth((60, 58, 10, 1.0), (60, 102, 10, 0.9))
+
+
+def test_two_blobs_stronger_first():
+    c = find_candidates(TWO)
+    assert all(isinstance(x, Candidate) for x in c)
+    assert inside(c[0], 40, 40) and inside(c[1], 80, 118) and c[0].activation > c[1].activation
+    assert not any(inside(d, 40, 40) and inside(d, 80, 118) for d in c)
+    assert [d.activation for d in c] == sorted((d.activation for d in c), reverse=True)
+
+
+def test_box_convention_and_masks():
+    for c in find_candidates(TWO):
+        ys, xs = np.nonzero(c.mask)
+        assert c.box == (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
+        assert c.area == c.mask.sum() >= 150 and c.mask.shape == TWO.shape and c.mask.dtype == bool
+
+
+def test_touching_blobs_split():
+    st = run_stages(TOUCH)
+    assert st.k == 3 and len(components(st.mask)[1]) == 1
+    a, b = st.candidates[:2]
+    assert inside(a, 60, 58) and not inside(a, 60, 102) and inside(b, 60, 102) and not inside(b, 60, 58)
+
+
+def test_small_blob_dropped():
+    cam = synth((40, 40, 12, 1.0), (95, 130, 2.5, 0.8))
+    st = run_stages(cam)
+    assert st.k == 2 and len(st.candidates) == 1 and inside(st.candidates[0], 40, 40)
+    assert len(find_candidates(cam, Params().replace(min_area=1))) >= 2
+
+
+@pytest.mark.parametrize('cam', [TWO, TOUCH])
+def test_exact_equals_literal_from_same_init(cam):
+    st = run_stages(cam)
+    G = GridKMeans(st.colours, st.mask, *xy_scale(st.mask.shape))
+    init = G.random_init(st.k, 3, 5)
+    cen, inertia, iters = G.fit(init)
+    X = features(st.colours, st.mask).reshape(-1, 5)
+    for i in range(3):
+        km = KMeans(st.k, init=init[i], n_init=1, max_iter=300, tol=1e-4).fit(X)
+        assert (G.labels(cen[i]).ravel() == km.labels_).all() and iters[i] == km.n_iter_
+        assert inertia[i] == pytest.approx(km.inertia_, rel=1e-9)
+
+
+def test_exact_non_multiple_of_block_and_isotropic():
+    cam = synth((30, 20, 6, 1.0), (50, 70, 7, 0.7), shape=(77, 93))
+    p = Params().replace(scaling='isotropic', min_area=20)
+    st = run_stages(cam, p)
+    G = GridKMeans(st.colours, st.mask, *xy_scale(st.mask.shape, p))
+    init = G.random_init(st.k, 2, 0)
+    cen, inertia, _ = G.fit(init)
+    X = features(st.colours, st.mask, p).reshape(-1, 5)
+    for i in range(2):
+        km = KMeans(st.k, init=init[i], n_init=1).fit(X)
+        assert (G.labels(cen[i]).ravel() == km.labels_).all()
+
+
+def test_paths_agree_on_blobs():
+    for cam in (TWO, TOUCH):
+        boxes = {p: [c.box for c in find_candidates(cam, Params().replace(path=p))] for p in ('exact', 'literal', 'reduced')}
+        assert boxes['exact'] == boxes['literal'] == boxes['reduced']
+
+
+def test_reduced_path_shrinks_large_maps():
+    cam = synth((100, 120, 30, 1.0), (250, 380, 30, 0.7), shape=(360, 480))
+    e = [c.box for c in find_candidates(cam)]
+    r = [c.box for c in find_candidates(cam, Params().replace(path='reduced', reduced_side=120))]
+    assert len(e) == len(r)
+    for a, b in zip(e, r):
+        ix = max(0, min(a[2], b[2]) - max(a[0], b[0])) * max(0, min(a[3], b[3]) - max(a[1], b[1]))
+        assert ix / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - ix) > 0.9
+
+
+def test_all_zero_and_tiny_and_constant():
+    assert find_candidates(np.zeros((60, 80), np.float32)) == []
+    assert find_candidates(np.zeros((3, 4))) == []
+    assert find_candidates(np.full((5, 5), 0.8)) == []
+    const = find_candidates(np.full((40, 50), 0.6))
+    assert len(const) == 2 and sum(c.area for c in const) == 2000
+
+
+def test_k_equals_one():
+    weak = synth((60, 80, 20, 0.2))
+    st = run_stages(weak)
+    assert st.k == 1 and st.candidates == [] and st.mask.any()
+    bg = find_candidates(weak, Params().replace(background_candidate=True))
+    assert len(bg) == 1 and bg[0].box == (0, 0, 160, 120)
+
+
+def test_same_seed_same_candidates():
+    for p in (Params(), Params().replace(seed=11), Params().replace(path='reduced'), Params().replace(init='k-means++')):
+        a, b = find_candidates(TOUCH, p), find_candidates(TOUCH, p)
+        assert [(x.box, x.activation, x.area) for x in a] == [(x.box, x.activation, x.area) for x in b]
+
+
+@pytest.mark.parametrize('bad, word', [(np.full((10, 10), np.nan), 'NaN'), (np.full((10, 10), 1.2), r'outside \[0, 1\]'),
+                                       (-TWO, r'outside \[0, 1\]'), (np.zeros((4, 4, 3)), 'H×W'), (np.zeros((0, 5)), 'empty')])
+def test_bad_heatmaps(bad, word):
+    with pytest.raises(ValueError, match=word): find_candidates(bad)
+
+
+def test_photo_colours_option():
+    with pytest.raises(ValueError, match='image'): find_candidates(TWO, Params().replace(features='image'))
+    with pytest.raises(ValueError, match='shape'): find_candidates(TWO, Params().replace(features='image'), image=np.zeros((10, 10, 3), np.uint8))
+    img = np.zeros(TWO.shape + (3,), np.uint8); img[:, :80] = (200, 30, 30); img[:, 80:] = (30, 30, 200)
+    c = find_candidates(TWO, Params().replace(features='image'), image=img)
+    assert c and inside(c[0], 40, 40)
+
+
+def test_fewer_points_than_k():
+    mask = np.zeros((20, 20), bool); mask[5, 5] = True
+    colours = np.zeros((20, 20, 3), np.float32); colours[5, 5] = (1, 0, 0)
+    for path in ('exact', 'literal', 'reduced'):
+        lab = cluster_labels(colours, mask, 5, Params().replace(path=path))
+        assert len(np.unique(lab)) == 2 and lab[5, 5] != lab[0, 0]
+
+
+def test_same_seed_same_init_as_scikit_learn():
+    "The fast path draws the literal version's starting pixels: KMeans with the same seed gives the same result."
+    st = run_stages(TOUCH)
+    G = GridKMeans(st.colours, st.mask, *xy_scale(st.mask.shape))
+    X = features(st.colours, st.mask).reshape(-1, 5)
+    for seed in (0, 1, 2):
+        init = G.random_init(st.k, 10, seed)
+        rs = np.random.RandomState(seed)
+        ref = np.stack([X[rs.choice(len(X), st.k, replace=False, p=np.ones(len(X)) / len(X))] for _ in range(10)])
+        assert np.array_equal(init, ref)
+        p = Params().replace(seed=seed)
+        assert (kmeans_exact(st.colours, st.mask, st.k, p) == kmeans_literal(features(st.colours, st.mask), st.k, p)).all()
