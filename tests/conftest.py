@@ -13,3 +13,6 @@ def ds_copy(tmp_path):
     raw = json.loads((d / 'annotations.json').read_text())
     def save(r=None): (d / 'annotations.json').write_text(json.dumps(raw if r is None else r))
     return d, raw, save
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "browser: drives Debian's /usr/bin/chromium through Playwright (skipped without it)")
