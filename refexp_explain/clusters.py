@@ -386,7 +386,7 @@ def candidates_from_labels(labels:np.ndarray, # int H×W cluster labels
     out.sort(key=lambda d: (-round(d.activation, 12), -d.area, d.box[1], d.box[0]))
     return out
 
-# %% ../nbs/03_clusters.ipynb #292b5016
+# %% ../nbs/03_clusters.ipynb #aa46f345
 @dataclass(eq=False)
 class Stages:
     "Every intermediate result of stages 2 and 3 for one heatmap."
@@ -406,6 +406,7 @@ class Stages:
 def run_stages(cam:np.ndarray, # float H×W Grad-CAM heatmap in [0, 1]
                params:Params=Params(),
                image:np.ndarray|None=None, # H×W×3 uint8 photo (only for features='image')
+               cluster=None, # K-means step `(colours, mask, k, params, H_g) -> labels`; None: `cluster_labels` (a sweep passes a memoised one)
               )->Stages:
     "Stages 2 and 3 with all intermediate results."
     H = heatmap_colours(cam, params)
@@ -414,7 +415,7 @@ def run_stages(cam:np.ndarray, # float H×W Grad-CAM heatmap in [0, 1]
     mask = cluster_mask(H_g, params)
     colours = feature_colours(H_g, params, image)
     if regions.k == 0: labels = np.zeros(mask.shape, np.int32)
-    else: labels = cluster_labels(colours, mask, regions.k, params, H_g)
+    else: labels = (cluster or cluster_labels)(colours, mask, regions.k, params, H_g)
     bg = background_of(labels, mask)
     cands = candidates_from_labels(labels, H, params, bg) if regions.k else []
     return Stages(params, np.asarray(cam, np.float32), H, regions, H_g, mask, colours, labels, bg, cands)
