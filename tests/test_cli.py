@@ -102,7 +102,8 @@ def test_python_m():
     assert p.returncode == 1 and p.stderr.count('\n') == 1 and 'Traceback' not in p.stderr and 'annotations' in p.stderr
 
 def test_console_script():
-    exe = shutil.which('refexp-explain')
-    if exe is None: pytest.skip('the console script is not installed (settings.ini console_scripts)')
+    # settings.ini declares it, so an install puts it beside this interpreter
+    exe = Path(sys.executable).parent / 'refexp-explain'
+    assert exe.exists(), f"{exe} missing: console_scripts in settings.ini not installed"
     p = subprocess.run([exe, 'locate', '--help'], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0 and 'usage: refexp-explain locate' in p.stdout
