@@ -1,5 +1,5 @@
 "Tests of the refexp-explain command line: help, the evaluate and locate commands, and one-line errors for bad input."
-import json, os, shutil, subprocess, sys
+import json, os, subprocess, sys
 from pathlib import Path
 import pytest
 from refexp_explain.cli import main, parse_sets, params_from
