@@ -25,9 +25,9 @@ from . import gradcam
 __all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'SUMMARY_COLUMNS', 'iou', 'diou', 'ordinal', 'outcome_labels',
            'outcome', 'pointing', 'StatResult', 'expected_counts', 'chi2_independence', 'fisher_exact', 'mcnemar',
            'choose_test', 'bootstrap_ci', 'Prediction', 'Method', 'register_method', 'get_method', 'gradcam_method',
-           'centre_method', 'random_boxes', 'random_method', 'score_prediction', 'summarise', 'Results', 'evaluate',
-           'Comparison', 'compare', 'plot_outcomes', 'show_gallery', 'markdown_table', 'summary_table',
-           'report_markdown', 'save_results', 'load_results']
+           'centre_method', 'random_boxes', 'random_method', 'score_prediction', 'summarise', 'Results',
+           'select_images', 'evaluate', 'Comparison', 'compare', 'plot_outcomes', 'show_gallery', 'markdown_table',
+           'summary_table', 'report_markdown', 'save_results', 'load_results']
 
 # %% ../nbs/04_evaluation.ipynb #d70851ed
 def _boxes(boxes, what:str='box')->np.ndarray:
@@ -384,8 +384,8 @@ class Results:
         return (f"Results({self.name!r} on {self.dataset.get('name')!r}: {s.get('n')} expressions, hit@1 {s.get('hit@1', math.nan):.3f}, "
                 f"hit@{self.k} {s.get(f'hit@{self.k}', math.nan):.3f}, pointing {s.get('pointing') or math.nan:.3f})")
 
-# %% ../nbs/04_evaluation.ipynb #967aa6ac
-def _select_images(ds:Dataset, images)->list:
+# %% ../nbs/04_evaluation.ipynb #ed9a362a
+def select_images(ds:Dataset, images)->list:
     "Image ids to evaluate: all (None), the first n (an int), or the given ids (checked)."
     ids = list(ds.images)
     if images is None: return ids
@@ -414,7 +414,7 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
     if not isinstance(params, Params): raise ValueError(f"params must be a Params, got {type(params).__name__}")
     if not (isinstance(k, (int, np.integer)) and k >= 1): raise ValueError(f"k must be a positive integer, got {k!r}")
     m = get_method(method)
-    ids = _select_images(ds, images)
+    ids = select_images(ds, images)
     if 'scorer' in m.needs:
         scorer = gradcam.default_scorer() if scorer is None else scorer
         ctx_run = dict(ctx, scorer=scorer)

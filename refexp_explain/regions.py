@@ -15,7 +15,7 @@ import cv2
 __all__ = ['CHOICES', 'FIELDS', 'PRESETS', 'Params', 'check_cam', 'heatmap_colours', 'warm_mask', 'ActiveRegions', 'components',
            'active_regions', 'num_clusters']
 
-# %% ../nbs/02_regions.ipynb #050efd70
+# %% ../nbs/02_regions.ipynb #e3877c81
 CHOICES = {  # allowed values of the fields with a fixed set (colormap: the names of gradcam.COLORMAPS)
     'init': ('random', 'k-means++'),
     'features': ('heatmap', 'image'),
@@ -28,14 +28,11 @@ CHOICES = {  # allowed values of the fields with a fixed set (colormap: the name
 _CONTRACT_COLORMAPS = ('gradcam', 'opencv_jet', 'mpl_jet')  # the names stage 1 provides by contract
 
 def _colormap_names(name:str|None=None)->tuple:
-    "Names of the colour maps of `refexp_explain.gradcam.COLORMAPS`; torch is imported only to check an unusual name."
+    "Names of the colour maps of `refexp_explain.gradcam.COLORMAPS`; stage 1 (and torch) is imported only to check a name outside the contract's."
     import sys
-    mod = sys.modules.get('refexp_explain.gradcam')
-    if mod is None and name in _CONTRACT_COLORMAPS: return _CONTRACT_COLORMAPS
-    try:
-        from refexp_explain.gradcam import COLORMAPS
-        return tuple(COLORMAPS)
-    except ImportError: return _CONTRACT_COLORMAPS  # gradcam not importable: the contract's names
+    if 'refexp_explain.gradcam' not in sys.modules and name in _CONTRACT_COLORMAPS: return _CONTRACT_COLORMAPS
+    from refexp_explain.gradcam import COLORMAPS
+    return tuple(COLORMAPS)
 
 _TRUE, _FALSE = ('1', 'true', 'yes', 'on', 'y', 't'), ('0', 'false', 'no', 'off', 'n', 'f')
 

@@ -7,8 +7,8 @@ $REFEXP_ARTIFACTS if set, else to pytest's temporary folder; their paths are pri
 import json, os, secrets, socket, subprocess, sys, time, urllib.request
 from pathlib import Path
 import nbformat, pytest
-from refexp_explain.data import load_dataset, DIFFICULTIES
-from conftest import DATA
+from refexp_explain.data import load_dataset
+from conftest import DATA, subset_images
 
 CHROMIUM = Path('/usr/bin/chromium')
 CHROMIUM_ARGS = ['--headless', '--no-sandbox', '--disable-gpu', '--disable-background-networking']
@@ -18,10 +18,6 @@ pytestmark = [pytest.mark.browser,
 def free_port()->int:
     with socket.socket() as s:
         s.bind(('127.0.0.1', 0)); return s.getsockname()[1]
-
-def subset_images(ds):
-    "One image of each difficulty (the same subset as tests/test_sweep.py, so a session shares the heatmap cache)."
-    return [next(i for i, info in ds.images.items() if info.difficulty == d) for d in DIFFICULTIES]
 
 @pytest.fixture(scope='module')
 def lab(tmp_path_factory):

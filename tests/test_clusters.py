@@ -151,3 +151,70 @@ def test_same_seed_same_init_as_scikit_learn():
         assert np.array_equal(init, ref)
         p = Params().replace(seed=seed)
         assert (kmeans_exact(st.colours, st.mask, st.k, p) == kmeans_literal(features(st.colours, st.mask), st.k, p)).all()
+
+
+def test_uniform_choice_is_numpys_draw_bit_for_bit():
+    "The cached-CDF draw advances the generator exactly as RandomState.choice(p=1/n), repeats included."
+    from refexp_explain.clusters import uniform_choice
+    for n, k in [(1, 1), (2, 2), (7, 5), (1000, 3), (480 * 640, 6)]:
+        for seed in range(40):
+            a, b = np.random.RandomState(seed), np.random.RandomState(seed)
+            for _ in range(3):
+                assert np.array_equal(uniform_choice(a, n, k), b.choice(n, size=k, replace=False, p=np.ones(n) / n))
+            assert a.rand() == b.rand()
+
+
+def test_block_bounds_contain_every_active_pixel():
+    "The block test is a proof only if every block's box holds all its active pixels' features."
+    st = run_stages(synth((30, 50, 15, 1.0), (90, 20, 9, 0.7), shape=(101, 133)))  # not a multiple of the blocks
+    G = GridKMeans(st.colours, st.mask, *xy_scale(st.mask.shape))
+    X, _ = G.points()
+    X = X[:-1]  # active pixels (the zero point last)
+    rr, cc = np.nonzero(st.mask)
+    for L in G.levels:
+        s = L['size']
+        # quadtree index of each pixel's block at this level
+        grid = np.empty((G.hp // 4, G.wp // 4), int); grid[G.r4 // 4, G.c4 // 4] = np.arange(len(G.r4))
+        blk = grid[(rr - G.y0) // 4, (cc - G.x0) // 4] // ((s // 4) ** 2)  # the blocks cover the mask's bounding box
+        assert (L['lo'][blk] <= X + 1e-12).all() and (X <= L['hi'][blk] + 1e-12).all()
+        assert L['n'].sum() == st.mask.sum()
+
+
+def test_farthest_is_the_brute_force_farthest():
+    st = run_stages(TWO)
+    G = GridKMeans(st.colours, st.mask, *xy_scale(st.mask.shape))
+    X, _ = G.points()
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        c = X[rng.choice(len(X), 3, replace=False)] + rng.normal(0, 0.05, (3, 5))
+        d = ((X[:, None] - c[None]) ** 2).sum(-1)
+        order = np.argsort(-d.min(1), kind='stable')[:2]
+        F, lab = G.farthest(c, 2)
+        assert np.allclose(F, X[order]) and (lab == d.argmin(1)[order]).all()
+
+
+def test_duplicate_runs_are_followed_not_repeated():
+    "Runs that start (or become) equal end equal; the result per run is the one each would have alone."
+    st = run_stages(TOUCH)
+    G = GridKMeans(st.colours, st.mask, *xy_scale(st.mask.shape))
+    init = G.random_init(st.k, 3, 0)
+    c3, i3, n3 = G.fit(init)
+    c6, i6, n6 = G.fit(np.concatenate([init, init[::-1]]))
+    assert np.allclose(c6[:3], c3) and np.allclose(c6[3:], c3[::-1]) and np.allclose(i6, np.concatenate([i3, i3[::-1]]))
+    X = features(st.colours, st.mask).reshape(-1, 5)
+    for i in range(3):
+        km = KMeans(st.k, init=init[i], n_init=1, max_iter=300, tol=1e-4).fit(X)
+        assert np.allclose(np.sort(c6[i], 0), np.sort(km.cluster_centers_, 0), atol=1e-9)
+
+
+def test_duplicate_zero_centres_relocate_like_scikit_learn():
+    "Two inactive starting pixels give two zero centres: one cluster is empty and takes the farthest point, as in scikit-learn."
+    st = run_stages(TWO)
+    G = GridKMeans(st.colours, st.mask, *xy_scale(st.mask.shape))
+    X = features(st.colours, st.mask).reshape(-1, 5)
+    k = st.k + 1
+    init = np.zeros((1, k, 5)); init[0, -1] = X[np.flatnonzero(st.mask.ravel())[0]]
+    c, inertia, n = G.fit(init)
+    km = KMeans(k, init=init[0], n_init=1, max_iter=300, tol=1e-4).fit(X)
+    assert (G.labels(c[0]).ravel() == km.labels_).all() and n[0] == km.n_iter_
+    assert inertia[0] == pytest.approx(km.inertia_, rel=1e-9)

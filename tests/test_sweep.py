@@ -7,11 +7,7 @@ from refexp_explain import gradcam
 from refexp_explain.sweep import (cache_heatmaps, select_samples, sweep, sweep_records, summarise_sweep, grid_settings, one_at_a_time, sensitivity,
                                   plot_sensitivity, plot_map, score_cam, odd_kernel, tie_weights, LatestOnly, sample_view,
                                   render_sample, dataset_table, explore, staged, LabelMemo, labels_key)
-from conftest import DATA
-
-def subset_images(ds):
-    "One image of each difficulty: a small subset of the bundled dataset."
-    return [next(i for i, info in ds.images.items() if info.difficulty == d) for d in DIFFICULTIES]
+from conftest import DATA, subset_images
 
 @pytest.fixture(scope='session')
 def cached(tmp_path_factory):
