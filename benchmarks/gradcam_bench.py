@@ -26,12 +26,13 @@ DESIGNS = {  # name → Design; each row adds one idea to the one above unless s
     'head phrase + head noun': replace(BASE, query='noun'),
     '+ all synonyms': replace(BASE, query='noun', synonyms=True),
     '+ broader concepts': replace(BASE, query='noun', synonyms=True, concepts=True),
-    '+ location term, added (λ=1)': Design(colour=0.0, location=1.0, priors='add'),
-    '+ colour and location terms, added (λ=1)': Design(colour=1.0, location=1.0, priors='add'),
-    "one covariance term for class×colour×location ('and', λ=1)": Design(priors='and', prior_weight=1.0),
-    "ridge fit of class×colour×location ('fit', ρ=0.1, λ=1)": Design(priors='fit', prior_weight=1.0),
-    "'fit', ρ=0.1, λ=3": Design(combine='mixlog'),
-    "default: 'fit', ρ=0.1, λ=3, logmix": Design(),
+    '+ location term, added (λ=1)': Design(ramp=1.0, colour=0.0, location=1.0, priors='add'),
+    '+ colour and location terms, added (λ=1)': Design(ramp=1.0, colour=1.0, location=1.0, priors='add'),
+    "one covariance term for class×colour×location ('and', λ=1)": Design(ramp=1.0, priors='and', prior_weight=1.0),
+    "ridge fit of class×colour×location ('fit', ρ=0.1, λ=1)": Design(ramp=1.0, priors='fit', prior_weight=1.0),
+    "'fit', ρ=0.1, λ=3": Design(ramp=1.0, combine='mixlog'),
+    "'fit', ρ=0.1, λ=3, logmix, linear ramps": Design(ramp=1.0),
+    "default: 'fit', ρ=0.1, λ=3, logmix, squared ramps": Design(),
 }
 
 def hit(h, box):
