@@ -8,7 +8,7 @@ Reported: the process wall time (imports, model load, evaluation), its CPU time 
 time, and the load average (the machine is shared: compare CPU time when it is busy).
 Targets of the issue: cold <= 180 s and warm <= 15 s on 2 cores.
 
-Usage: python benchmarks/evaluate_bench.py [DATASET] [--threads N] [--images N] [--save DIR] [--json OUT.json] [--cache DIR [--warm-only]]
+Usage: python benchmarks/evaluate_bench.py [DATASET] [--threads N] [--jobs N] [--images N] [--save DIR] [--json OUT.json] [--cache DIR [--warm-only]]
 """
 import argparse, json, os, subprocess, sys, tempfile, time
 from pathlib import Path
@@ -27,7 +27,7 @@ def child(args):
     ds = load_dataset(args.dataset or bundled_dataset_path())
     cache = HeatmapCache(os.environ['REFEXP_CACHE'])
     t1 = time.perf_counter()
-    res = evaluate(ds, 'gradcam', images=args.images, cache=cache, progress=False)
+    res = evaluate(ds, 'gradcam', images=args.images, cache=cache, progress=False, n_jobs=args.jobs)
     t_eval = time.perf_counter() - t1
     if args.save: save_results(res, args.save, figures=False)
     print(json.dumps(dict(import_s=t_import, evaluate_s=t_eval, process_s=time.perf_counter() - t0, cpu_s=time.process_time(),
@@ -35,7 +35,7 @@ def child(args):
                           misses=cache.misses, summary=res.summary, versions=res.versions)))
 
 def run_child(args, cache_dir, save=None):
-    cmd = [sys.executable, __file__, '--child', '--threads', str(args.threads)] + ([args.dataset] if args.dataset else [])
+    cmd = [sys.executable, __file__, '--child', '--threads', str(args.threads), '--jobs', str(args.jobs)] + ([args.dataset] if args.dataset else [])
     if args.images: cmd += ['--images', str(args.images)]
     if save: cmd += ['--save', str(save)]
     t0 = time.perf_counter()
@@ -54,6 +54,7 @@ def main(argv=None):
     ap.add_argument('--json', default=None, help='write all figures to this JSON file')
     ap.add_argument('--cache', default=None, help='heatmap cache folder to use and keep (default: a temporary one, emptied first)')
     ap.add_argument('--warm-only', action='store_true', help='skip the cold run (with --cache: time a cache filled earlier)')
+    ap.add_argument('--jobs', type=int, default=1, help='joblib workers for the clustering (evaluate(n_jobs=...); default 1)')
     ap.add_argument('--child', action='store_true', help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child: return child(args)

@@ -63,7 +63,7 @@ def params_from(items:list|None, base:Params|None=None)->Params:
     try: return base.replace(**sets) if sets else base
     except ValueError as e: raise ValueError(f"--set: {e}") from None
 
-# %% ../nbs/09_cli.ipynb #63723370
+# %% ../nbs/09_cli.ipynb #ea339858
 def cmd_evaluate(args)->int:
     "Run the evaluation (and comparisons), write the results folder, print the summary."
     for name in [args.method, *(args.compare or [])]: method_name(name)
@@ -71,7 +71,8 @@ def cmd_evaluate(args)->int:
     path = Path(args.dataset) if args.dataset else bundled_dataset_path()
     ds = load_dataset(path)
     if args.images is not None and args.images < 1: raise ValueError(f"--images must be at least 1, got {args.images}")
-    opts = dict(k=args.k, threshold=args.threshold, images=args.images, progress=not args.quiet)
+    if args.jobs == 0: raise ValueError("--jobs must not be 0 (1: one process, N: N workers, -1: all cores)")
+    opts = dict(k=args.k, threshold=args.threshold, images=args.images, progress=not args.quiet, n_jobs=args.jobs)
     if args.no_cache: opts['cache'] = False
     t0 = time.perf_counter()
     runs = [ev.evaluate(ds, name, params, **opts) for name in [args.method, *(args.compare or [])]]
@@ -126,7 +127,7 @@ def cmd_locate(args)->int:
         print(f"wrote {args.out}", file=sys.stderr)
     return 0
 
-# %% ../nbs/09_cli.ipynb #a5f336db
+# %% ../nbs/09_cli.ipynb #b919e266
 def build_parser()->argparse.ArgumentParser:
     "The argument parser of both commands."
     p = _Parser(prog=PROG, description='Find the image regions a referring expression describes by clustering the Grad-CAM heatmap of an image-text model.')
@@ -146,6 +147,7 @@ def build_parser()->argparse.ArgumentParser:
     e.add_argument('--no-cache', action='store_true', help='do not read or write the heatmap cache ($REFEXP_CACHE)')
     e.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     e.add_argument('--quiet', action='store_true', help='no progress bar')
+    e.add_argument('--jobs', type=int, default=1, metavar='N', help='worker processes for the clustering (default 1; -1: all cores)')
     e.set_defaults(func=cmd_evaluate)
     l = sub.add_parser('locate', help='find the regions an expression describes in one image',
                        description='Print the ranked candidate boxes of EXPRESSION on IMAGE as JSON and write a figure (boxes, heatmap, clusters).',

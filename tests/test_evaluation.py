@@ -163,7 +163,7 @@ def ds(): return load_dataset(DATA)
 
 def test_builtin_methods_registered():
     assert {'gradcam', 'centre', 'random'} <= set(METHODS)
-    assert METHODS['gradcam'].needs == ('scorer', 'cache') and METHODS['centre'].needs == ()
+    assert METHODS['gradcam'].needs == ('scorer', 'cache', 'parallel') and METHODS['centre'].needs == ()
     with pytest.raises(ValueError, match='unknown method'): ev.get_method('nope')
     with pytest.raises(ValueError, match='unknown needs'): register_method('x', lambda *a, **k: [], needs=('gpu',))
 
@@ -269,3 +269,14 @@ def test_gradcam_method_small(ds, tmp_path, monkeypatch):
     assert r1.method['cache'] and Path(r1.method['cache']).is_relative_to(tmp_path)
     r2 = evaluate(ds, 'gradcam', images=one, progress=False)
     assert [r['candidates'] for r in r2.records] == [r['candidates'] for r in r1.records]
+
+
+def test_gradcam_records_do_not_depend_on_the_workers(ds, tmp_path):
+    "The clustering mapped over 2 joblib workers gives the records of the serial run (the seconds aside)."
+    from refexp_explain.gradcam import HeatmapCache
+    cache = HeatmapCache(tmp_path / 'cache')
+    ids = [i for i in ds.images][:2]
+    one = evaluate(ds, 'gradcam', images=ids, cache=cache, progress=False)
+    two = evaluate(ds, 'gradcam', images=ids, cache=cache, progress=False, n_jobs=2)
+    strip = lambda r: [{k: v for k, v in x.items() if k != 'seconds'} for x in r.records]
+    assert len(one.records) > 5 and strip(one) == strip(two)
