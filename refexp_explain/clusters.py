@@ -441,7 +441,7 @@ def kmeans_reduced(colours:np.ndarray, # H×W×3 feature colours
     best = best_run(Gs, c, inertia)[0]
     return GridKMeans(colours, mask, *xy_scale(mask.shape, params)).labels(c[best])
 
-# %% ../nbs/03_clusters.ipynb #177ff346
+# %% ../nbs/03_clusters.ipynb #67b0bd71
 def cluster_labels(colours:np.ndarray, # H×W×3 feature colours
                    mask:np.ndarray, # bool H×W, the clustered pixels
                    k:int, # number of clusters (lowered to the number of distinct vectors if larger)
@@ -485,18 +485,26 @@ def candidates_from_labels(labels:np.ndarray, # int H×W cluster labels
                            background:int=-1, # the background cluster (skipped unless params.background_candidate)
                           )->list: # Candidates, best first
     "Split clusters into connected parts, drop parts < min_area, rank by activation."
-    act = activation_map(H, params).astype(np.float64).ravel()
-    out = []
+    out, full = [], (slice(None), slice(None))
+    fg = labels != background  # the other clusters hold active pixels only: work in their bounding box
+    rows, cols = np.flatnonzero(fg.any(1)), np.flatnonzero(fg.any(0))
+    box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)) if len(rows) else full
+    acts = {}
     for c in np.flatnonzero(np.bincount(labels.ravel())):
         if c == background and not params.background_candidate: continue
-        lab, stats = components(labels == c, params.connectivity)
+        key = c == background
+        win = full if key else box
+        if key not in acts: acts[key] = activation_map(H[win], params).astype(np.float64).ravel()
+        lab, stats = components(labels[win] == c, params.connectivity)
         areas = stats[:, cv2.CC_STAT_AREA]
         keep = np.flatnonzero(areas >= params.min_area)
         if not len(keep): continue
-        sums = np.bincount(lab.ravel(), act, len(areas) + 1)[1:]
+        sums = np.bincount(lab.ravel(), acts[key], len(areas) + 1)[1:]
+        y0, x0 = win[0].start or 0, win[1].start or 0
         for j in keep:
             x, y, w, h, a = (int(v) for v in stats[j])
-            out.append(Candidate((x, y, x + w, y + h), float(sums[j] / a), a, lab == j + 1, int(c)))
+            m = np.zeros(labels.shape, bool); m[win] = lab == j + 1
+            out.append(Candidate((x + x0, y + y0, x + x0 + w, y + y0 + h), float(sums[j] / a), a, m, int(c)))
     out.sort(key=lambda d: (-round(d.activation, 12), -d.area, d.box[1], d.box[0]))
     return out
 

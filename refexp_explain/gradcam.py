@@ -25,15 +25,15 @@ __all__ = ['COLORMAPS', 'ASSETS', 'COLOURS', 'LOCATIONS', 'EMPHASIS', 'PLACE_WOR
            'preprocess', 'Design', 'ConceptScorer', 'default_scorer', 'image_digest', 'HeatmapCache', 'heatmap_cells',
            'heatmaps', 'heatmap']
 
-# %% ../nbs/01_gradcam.ipynb #463166d5
+# %% ../nbs/01_gradcam.ipynb #7c66987d
 def gradcam_jet(cam:np.ndarray, # H×W heatmap in [0, 1]
                )->np.ndarray: # H×W×3 float32 RGB in [0, 1]
     "The original Grad-CAM code's jet (ramprs/grad-cam `utils.to_heatmap`), piecewise linear."
-    v = np.clip(np.asarray(cam, np.float32), 0, 1)
-    r = np.select([v <= .25, v <= .5, v <= .75], [0, 0, 4*v - 2], 1)
-    g = np.select([v <= .25, v <= .5, v <= .75], [4*v, 1, 1], 4 - 4*v)
-    b = np.select([v <= .25, v <= .5, v <= .75], [1, 2 - 4*v, 0], 0)
-    return np.stack([r, g, b], -1).astype(np.float32)
+    v4 = np.clip(np.asarray(cam, np.float32), 0, 1) * np.float32(4)
+    # the four pieces are clipped lines: r = 4v − 2, g = min(4v, 4 − 4v), b = 2 − 4v, each clipped to [0, 1]
+    # (bit for bit the piecewise definition: the same float32 expressions, chosen by clipping instead of by branch)
+    r, g, b = np.clip(v4 - 2, 0, 1), np.clip(np.minimum(v4, 4 - v4), 0, 1), np.clip(2 - v4, 0, 1)
+    return cv2.merge([r, g, b]) if v4.ndim == 2 else np.stack([r, g, b], -1)
 
 def opencv_jet(cam:np.ndarray, # H×W heatmap in [0, 1]
               )->np.ndarray: # H×W×3 float32 RGB in [0, 1]
