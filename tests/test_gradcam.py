@@ -19,6 +19,14 @@ def test_gradcam_colormap_formula():
     assert np.allclose(got, [_ref_gradcam(x) for x in v], atol=1e-6)
     assert colormap(np.zeros((2, 3))).shape == (2, 3, 3) and colormap(np.zeros((2, 3))).dtype == np.float32
 
+def test_gradcam_colormap_bit_for_bit_at_the_knots():
+    "Exactly the piecewise float32 values (the thresholds r, g > 0.9 and > 0.5 act on them), knots and their neighbours included."
+    knots = np.float32([0, .25, .5, .75, 1])
+    v = np.concatenate([np.random.default_rng(0).random(20000, np.float32), knots, np.nextafter(knots, 2), np.nextafter(knots, -1)])
+    ref = np.array([_ref_gradcam(np.float32(x)) for x in np.clip(v, 0, 1)], np.float32)
+    got = colormap(v[None], 'gradcam')[0]
+    assert np.array_equal(got.view(np.uint32), ref.view(np.uint32))
+
 def test_opencv_and_mpl_jets():
     v = np.linspace(0, 1, 256, dtype=np.float32)[None]
     ref = cv2.applyColorMap(np.rint(v * 255).astype(np.uint8), cv2.COLORMAP_JET)[..., ::-1] / 255
