@@ -283,14 +283,14 @@ def sweep(dataset, # a Dataset or the path of a dataset folder
     "Run stages 2–4 for every setting of `grid` over the dataset: a tidy table, one row per setting × difficulty."
     return summarise_sweep(sweep_records(dataset, grid, **kwargs))
 
-# %% ../nbs/05_sweep.ipynb #eed3c5b1
+# %% ../nbs/05_sweep.ipynb #e5d37c53
 def sensitivity(dataset, # a Dataset or the path of a dataset folder
                 ranges:dict, # parameter → values to try, one parameter at a time
                 base:Params|None=None, # the setting the others stay at (default Params())
                 **kw, # passed to `sweep` (heatmaps, images, n_jobs, k, …)
                )->pd.DataFrame:
     "A one-parameter-at-a-time sweep (the base setting included) for sensitivity plots."
-    return sweep(dataset, one_at_a_time(ranges), base, **kw)
+    return sweep(dataset, one_at_a_time(ranges), base=base, **kw)
 
 def plot_sensitivity(table:pd.DataFrame, # from `sensitivity` (or any sweep that varies one parameter at a time)
                      metric:str='hit@3', # a column of the table
