@@ -77,7 +77,7 @@ def kmeans_literal(W:np.ndarray, # H×W×5 feature image
                 random_state=params.seed, algorithm=params.algorithm).fit(X)
     return km.labels_.reshape(W.shape[:2]).astype(np.int32)
 
-# %% ../nbs/03_clusters.ipynb #3df8c296
+# %% ../nbs/03_clusters.ipynb #20009043
 _THREADS = []  # one ThreadpoolController, made on first use (making one scans the loaded libraries, ~8 ms)
 
 def _one_blas_thread():
@@ -143,7 +143,7 @@ def _pixel_rc(p:np.ndarray, nj:int)->tuple:
     q = p >> (4 * _LEVELS)
     return r + (q // nj) * (1 << (2 * _LEVELS)), c + (q % nj) * (1 << (2 * _LEVELS))
 
-_CDF = {}  # n → the cumulative sum `RandomState.choice` makes of p = 1/n (kept for the last few n)
+_CDF = {}  # n → the cumulative sum `RandomState.choice` makes of p = 1/n (8 bytes a pixel; kept for at most 4 image sizes)
 
 def uniform_choice(rs:np.random.RandomState, # advanced exactly as by the call below
                    n:int, # population size
@@ -151,7 +151,7 @@ def uniform_choice(rs:np.random.RandomState, # advanced exactly as by the call b
                   )->np.ndarray: # k distinct indices in [0, n)
     "`rs.choice(n, k, replace=False, p=np.ones(n)/n)` (scikit-learn's random init with unit weights), bit for bit, without an O(n) sum per call."
     if n not in _CDF:
-        if len(_CDF) > 8: _CDF.clear()
+        if len(_CDF) >= 4: _CDF.clear()
         cdf = np.cumsum(np.ones(n) / n); cdf /= cdf[-1]; _CDF[n] = cdf
     state = rs.get_state()
     new = _CDF[n].searchsorted(rs.rand(k), side='right')  # NumPy's first round of the draw
