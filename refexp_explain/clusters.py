@@ -77,7 +77,7 @@ def kmeans_literal(W:np.ndarray, # H×W×5 feature image
                 random_state=params.seed, algorithm=params.algorithm).fit(X)
     return km.labels_.reshape(W.shape[:2]).astype(np.int32)
 
-# %% ../nbs/03_clusters.ipynb #20009043
+# %% ../nbs/03_clusters.ipynb #4af8f121
 _THREADS = []  # one ThreadpoolController, made on first use (making one scans the loaded libraries, ~8 ms)
 
 def _one_blas_thread():
@@ -297,8 +297,7 @@ class GridKMeans:
         n4 = len(self.levels[-1]['n'])
         lab4 = np.full(n4, -1, np.int32)  # label of whole 4×4 blocks, quadtree order
         for s, bo, ko in owned: lab4.reshape(-1, (s // 4) ** 2)[bo] = ko[:, None]
-        r4, c4 = _pixel_rc(np.arange(n4) * 16, self.nj)
-        grid = np.empty((self.hp // 4, self.wp // 4), np.int32); grid[r4 // 4, c4 // 4] = lab4
+        grid = np.empty((self.hp // 4, self.wp // 4), np.int32); grid[self.r4 // 4, self.c4 // 4] = lab4
         out = np.repeat(np.repeat(grid, 4, 0), 4, 1)
         out.reshape(-1)[p] = kp
         out[~self.A] = k0[0]
@@ -324,7 +323,8 @@ class GridKMeans:
         lo, hi = L['lo'][live], L['hi'][live]
         ub = np.min([np.maximum((lo - c) ** 2, (hi - c) ** 2).sum(1) for c in centres], 0)  # ≥ every pixel's distance
         order = np.argsort(-ub, kind='stable'); live, ub = live[order], ub[order]
-        F, D, Lab = [np.zeros((1, 5))] if self.n0 else [], [np.array([cn.min()])] if self.n0 else [], [np.array([cn.argmin()])] if self.n0 else []
+        F, D, Lab = [], [], []  # candidates so far: features, distances, nearest centres
+        if self.n0: F.append(np.zeros((1, 5))); D.append(cn.min()[None]); Lab.append(cn.argmin()[None])  # the zero point
         i, step = 0, 64
         while i < len(live):
             _, r, f = self._active_pixels(live[i:i + step], np.zeros(min(step, len(live) - i), int))
@@ -357,11 +357,11 @@ class GridKMeans:
             shift = ((new - c[live]) ** 2).sum((1, 2))
             c[live] = new; n_iter[live] += 1
             live = _distinct_runs(c, live[shift > tol_abs], follow)
-        lead = np.flatnonzero(follow == np.arange(R))
-        c[follow != np.arange(R)] = c[_root(follow)[follow != np.arange(R)]]
+        root = _root(follow)
+        lead = np.flatnonzero(root == np.arange(R))
+        c = c[root]  # a follower ends where its leader ends
         inertia = np.empty(R); inertia[lead] = self.assign(c[lead])[2]
-        inertia, n_iter = inertia[_root(follow)], n_iter[_root(follow)]
-        return c, inertia, n_iter
+        return c, inertia[root], n_iter[root]
 
     def random_init(self, k:int, # clusters
                     runs:int, # number of runs (n_init)
@@ -376,14 +376,12 @@ class GridKMeans:
         return out
 
     def points(self)->tuple:
-        "The distinct points (active pixels, then the zero point) and their weights (made once, kept)."
-        if getattr(self, '_points', None) is None:
-            rr, cc = np.nonzero(self.mask_img)
-            X = np.concatenate([np.stack([cc * self.sx, rr * self.sy], 1), self.colours_img[self.mask_img].astype(np.float64)], 1)
-            wt = np.ones(len(X))
-            if self.n0: X, wt = np.concatenate([X, np.zeros((1, 5))]), np.concatenate([wt, [self.n0]])
-            self._points = X, wt
-        return self._points
+        "The distinct points (active pixels, then the zero point) and their weights."
+        rr, cc = np.nonzero(self.mask_img)
+        X = np.concatenate([np.stack([cc * self.sx, rr * self.sy], 1), self.colours_img[self.mask_img].astype(np.float64)], 1)
+        wt = np.ones(len(X))
+        if self.n0: X, wt = np.concatenate([X, np.zeros((1, 5))]), np.concatenate([wt, [self.n0]])
+        return X, wt
 
 # %% ../nbs/03_clusters.ipynb #783dd4b0
 def kmeans_exact(colours:np.ndarray, # H×W×3 feature colours
