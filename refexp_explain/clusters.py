@@ -439,7 +439,7 @@ def kmeans_reduced(colours:np.ndarray, # H×W×3 feature colours
     best = best_run(Gs, c, inertia)[0]
     return GridKMeans(colours, mask, *xy_scale(mask.shape, params)).labels(c[best])
 
-# %% ../nbs/03_clusters.ipynb #67b0bd71
+# %% ../nbs/03_clusters.ipynb #2d22e976
 def cluster_labels(colours:np.ndarray, # H×W×3 feature colours
                    mask:np.ndarray, # bool H×W, the clustered pixels
                    k:int, # number of clusters (lowered to the number of distinct vectors if larger)
@@ -498,7 +498,7 @@ def candidates_from_labels(labels:np.ndarray, # int H×W cluster labels
         keep = np.flatnonzero(areas >= params.min_area)
         if not len(keep): continue
         sums = np.bincount(lab.ravel(), acts[key], len(areas) + 1)[1:]
-        y0, x0 = win[0].start or 0, win[1].start or 0
+        y0, x0 = int(win[0].start or 0), int(win[1].start or 0)  # plain ints: a box is four Python ints
         for j in keep:
             x, y, w, h, a = (int(v) for v in stats[j])
             m = np.zeros(labels.shape, bool); m[win] = lab == j + 1
