@@ -77,7 +77,7 @@ def kmeans_literal(W:np.ndarray, # H×W×5 feature image
                 random_state=params.seed, algorithm=params.algorithm).fit(X)
     return km.labels_.reshape(W.shape[:2]).astype(np.int32)
 
-# %% ../nbs/03_clusters.ipynb #5710b79c
+# %% ../nbs/03_clusters.ipynb #03eda155
 @njit(cache=True)
 def _sqnorms(c):
     "Squared norm of each centre, and the index of the smallest (first of equals): the zero point's centre."
@@ -120,9 +120,9 @@ def _leaf_stats(C, A, # padded crop: H×W×3 float32 colours, bool mask (sides m
                 qidx, # (H/4)×(W/4): each 4×4 block's index in quadtree order
                 x0, y0, sx, sy, # the crop's offset in the image, the position scales
                ):
-    "Per 4×4 block: active pixel count, feature sums, min / max of each feature over its active pixels; and Σ f, Σ f² over all."
+    "Per 4×4 block: active pixel count, feature sums, Σ |f|², min / max of each feature over its active pixels; and Σ f, Σ f² (per feature) over all."
     nb = qidx.size
-    n, S = np.zeros(nb), np.zeros((nb, 5))
+    n, S, Q = np.zeros(nb), np.zeros((nb, 5)), np.zeros(nb)
     lo, hi = np.full((nb, 5), np.inf), np.full((nb, 5), -np.inf)
     s1, ss = np.zeros(5), np.zeros(5)
     x = np.empty(5)
@@ -135,26 +135,41 @@ def _leaf_stats(C, A, # padded crop: H×W×3 float32 colours, bool mask (sides m
                     _pixel(x, rr, cc, C, x0, y0, sx, sy)
                     n[q] += 1.0
                     for d in range(5):
-                        v = x[d]; S[q, d] += v; s1[d] += v; ss[d] += v * v
+                        v = x[d]; S[q, d] += v; s1[d] += v; ss[d] += v * v; Q[q] += v * v
                         if v < lo[q, d]: lo[q, d] = v
                         if v > hi[q, d]: hi[q, d] = v
-    return n, S, lo, hi, s1, ss
+    return n, S, Q, lo, hi, s1, ss
+
+@njit(cache=True)
+def _pair_terms(c, cn):
+    "Per ordered pair (k, j) of centres: g = c_j − c_k, |g|, |c_k|² − |c_j|², and whether c_j = c_k (the box test's parts that do not depend on the box)."
+    K, D = c.shape
+    G, Ga, cst, dup = np.empty((K, K, D)), np.empty((K, K, D)), np.empty((K, K)), np.empty((K, K), np.bool_)
+    for k in range(K):
+        for j in range(K):
+            same = True
+            for q in range(D):
+                g = c[j, q] - c[k, q]; G[k, j, q] = 2.0 * g; Ga[k, j, q] = 2.0 * abs(g)
+                if g != 0.0: same = False
+            cst[k, j], dup[k, j] = cn[k] - cn[j], same
+    return G, Ga, cst, dup
 
 @njit(cache=True)
 def _filter_pass(c, # K×5 centres
-                 n, S, lo, hi, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, # the grid (`GridKMeans._grid`)
+                 n, S, Q, mid, half, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, # the grid (`GridKMeans._grid`)
                  W, Sm, # out: K weights, K×5 feature sums (the zero point included)
                  lab, want_lab, # out: labels of the padded crop's active pixels, if want_lab
                 ):
-    "One exact assignment step by the filtering algorithm; returns (inertia if want_lab else 0, the zero point's cluster)."
+    "One exact assignment step by the filtering algorithm; returns (inertia, the zero point's cluster)."
     K, D = c.shape
     cn, k0 = _sqnorms(c)
+    G, Ga, cst, dup = _pair_terms(c, cn)
     W[:] = 0.0; Sm[:] = 0.0
     nlev = len(off) - 1
     depth = 16 * nlev + 1  # a walk holds at most 15 pending siblings per level
     st_lev = np.empty(depth, np.int64); st_b = np.empty(depth, np.int64)
     st_c = np.empty((depth, K), np.int64); st_nc = np.empty(depth, np.int64)
-    mid = np.empty(D); half = np.empty(D); x = np.empty(D)
+    x = np.empty(D)
     inertia = 0.0
     for b0 in range(nb0):
         if n[off[0] + b0] == 0: continue
@@ -165,33 +180,32 @@ def _filter_pass(c, # K×5 centres
             sp -= 1
             lev, b, nc = st_lev[sp], st_b[sp], st_nc[sp]
             g = off[lev] + b
-            for q in range(D): mid[q] = 0.5 * (lo[g, q] + hi[g, q]); half[q] = 0.5 * (hi[g, q] - lo[g, q])
-            ks, bd = st_c[sp, 0], np.inf  # the candidate nearest to the middle (first of equals)
+            ks, bd = st_c[sp, 0], np.inf  # the candidate nearest to the middle (by |c|² − 2 m·c, first of equals)
             for ii in range(nc):
-                d = _d2(mid, c[st_c[sp, ii]])
-                if d < bd: bd, ks = d, st_c[sp, ii]
+                z = st_c[sp, ii]; d = cn[z]
+                for q in range(D): d -= 2.0 * mid[g, q] * c[z, q]
+                if d < bd: bd, ks = d, z
             keep, nk = st_c[sp], 0  # the surviving candidates, compacted in place (ascending order kept)
             for ii in range(nc):
                 z = st_c[sp, ii]
                 if z != ks:
-                    dup, val = True, cn[ks] - cn[z]  # max over the box of d²(p, c_k*) − d²(p, c_z)
-                    for q in range(D):
-                        gq = c[z, q] - c[ks, q]
-                        if gq != 0.0: dup = False
-                        val += 2.0 * (gq * mid[q] + abs(gq) * half[q])
-                    if dup or val < -1e-12: continue  # all of the box is nearer k* (a duplicate of k* has a higher index)
+                    if dup[ks, z]: continue  # a duplicate of k* (of higher index: it gets no points)
+                    val = cst[ks, z]  # max over the box of d²(p, c_k*) − d²(p, c_z)
+                    for q in range(D): val += G[ks, z, q] * mid[g, q] + Ga[ks, z, q] * half[g, q]
+                    if val < -1e-12: continue  # all of the box is nearer k*
                 keep[nk] = z; nk += 1
             if nk == 1:  # the whole block belongs to k*
                 W[ks] += n[g]
-                for q in range(D): Sm[ks, q] += S[g, q]
+                sc = 0.0
+                for q in range(D): Sm[ks, q] += S[g, q]; sc += S[g, q] * c[ks, q]
+                inertia += max(Q[g] - 2.0 * sc + n[g] * cn[ks], 0.0)  # Σ |p − c|² over the block's pixels
                 if want_lab:
                     s = 4 << (2 * (nlev - 1 - lev))
                     f4 = b * (s // 4) * (s // 4)  # its first 4×4 block (quadtree order)
                     for rr in range(r4[f4], r4[f4] + s):
                         for cc in range(c4[f4], c4[f4] + s):
                             if A[rr, cc]:
-                                _pixel(x, rr, cc, C, x0, y0, sx, sy)
-                                lab[rr, cc] = ks; inertia += _d2(x, c[ks])
+                                lab[rr, cc] = ks
             elif lev + 1 < nlev:  # push the non-empty children, each with the survivors
                 base = sp
                 for t in range(15, -1, -1):
@@ -209,7 +223,8 @@ def _filter_pass(c, # K×5 centres
                         kb = _nearest(x, c, cn, keep, nk)
                         W[kb] += 1.0
                         for q in range(D): Sm[kb, q] += x[q]
-                        if want_lab: lab[rr, cc] = kb; inertia += _d2(x, c[kb])
+                        inertia += _d2(x, c[kb])
+                        if want_lab: lab[rr, cc] = kb
     W[k0] += n0
     return inertia + n0 * cn[k0], k0
 
@@ -286,7 +301,7 @@ def _match(a, b, atol, match):
 def _lloyd_runs(init, # R×K×5 initial centres
                 max_iter, tol_abs, # scikit-learn's stopping rule (tol_abs: the absolute tolerance)
                 atol, # centres closer than this (per coordinate) are the same state
-                n, S, lo, hi, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, # the grid
+                n, S, Q, mid, half, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, # the grid
                ):
     "Lloyd's algorithm from each initial set: (final centres R×K×5, iterations R, the run whose final state each run shares)."
     R, K, D = init.shape
@@ -316,7 +331,7 @@ def _lloyd_runs(init, # R×K×5 initial centres
                 if followed: break
             if followed or t == max_iter: break
             hist[r, t] = c; hist_n[r] = t + 1
-            _filter_pass(c, n, S, lo, hi, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, W, Sm, nolab, False)
+            _filter_pass(c, n, S, Q, mid, half, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, W, Sm, nolab, False)
             for j in range(K):
                 if W[j] == 0:
                     _relocate_empty(c, W, Sm, r4, c4, A, C, x0, y0, sx, sy, n0); last_reloc[r] = t; break
@@ -330,7 +345,7 @@ def _lloyd_runs(init, # R×K×5 initial centres
         if not followed: C_out[r], it_out[r] = c, t
     return C_out, it_out, lead
 
-# %% ../nbs/03_clusters.ipynb #a6452406
+# %% ../nbs/03_clusters.ipynb #ee7476d5
 _ONES16, _SUM16x5 = np.ones(16), np.tile(np.eye(5), (16, 1))  # sums over a block's 16 children by matmul
 _LEVELS = 3  # block levels: 64×64, 16×16, 4×4 (each level splits a block into 4×4 children)
 
@@ -382,17 +397,18 @@ class GridKMeans:
         n4 = (hp // 4) * (wp // 4)
         self.r4, self.c4 = (a.astype(np.int64) for a in _pixel_rc(np.arange(n4) * 16, self.nj))  # first row / column of each 4×4 block
         qidx = np.empty((hp // 4, wp // 4), np.int64); qidx[self.r4 // 4, self.c4 // 4] = np.arange(n4)
-        n, S, lo, hi, self.s1, self.ss = _leaf_stats(self.C, self.A, qidx, float(x0), float(y0), self.sx, self.sy)
+        n, S, Q, lo, hi, self.s1, self.ss = _leaf_stats(self.C, self.A, qidx, float(x0), float(y0), self.sx, self.sy)
         self.levels = []
         for lev in range(_LEVELS):  # finest (4×4) first
             if lev:  # a parent's count and sums add its 16 children's, its box spans theirs (empty children: +inf / −inf)
-                n, S = n.reshape(-1, 16) @ _ONES16, S.reshape(-1, 80) @ _SUM16x5  # (matmul: NumPy's sums over short axes are slow)
+                n, Q, S = n.reshape(-1, 16) @ _ONES16, Q.reshape(-1, 16) @ _ONES16, S.reshape(-1, 80) @ _SUM16x5  # (matmul: NumPy's sums over short axes are slow)
                 lo, hi = lo.reshape(-1, 16, 5).min(1), hi.reshape(-1, 16, 5).max(1)
-            self.levels.append(dict(n=n, S=S, lo=lo, hi=hi, size=4 << (2 * lev)))
+            self.levels.append(dict(n=n, S=S, Q=Q, lo=lo, hi=hi, size=4 << (2 * lev)))
         self.levels = self.levels[::-1]  # coarsest first
         cat = lambda key: np.ascontiguousarray(np.concatenate([L[key] for L in self.levels]), np.float64)
         off = np.cumsum([0] + [len(L['n']) for L in self.levels]).astype(np.int64)
-        self._grid = (cat('n'), cat('S'), cat('lo'), cat('hi'), off, len(self.levels[0]['n']), self.r4, self.c4,
+        nn = cat('n'); lo, hi = (np.where(nn[:, None] > 0, cat(k), 0.0) for k in ('lo', 'hi'))  # (empty blocks: ±inf, never tested)
+        self._grid = (nn, cat('S'), cat('Q'), 0.5 * (lo + hi), 0.5 * (hi - lo), off, len(self.levels[0]['n']), self.r4, self.c4,
                       self.A, self.C, float(x0), float(y0), self.sx, self.sy, float(self.n0))  # what the kernels take
 
     @property
@@ -421,15 +437,15 @@ class GridKMeans:
         return full
 
     def inertia(self, centres:np.ndarray)->float:
-        "Σ over all pixels of the squared distance to the nearest centre."
-        return self._pass(centres, True)[2]
+        "Σ over all pixels of the squared distance to the nearest centre (a block's part from its Σ |f|²: no pass over its pixels)."
+        return self._pass(centres, False)[2]
 
     def farthest(self, centres:np.ndarray, # K×5 centres of one run
                  m:int, # how many points
                 )->tuple: # (m×5 features, m nearest centres): the m points farthest from their nearest centre, farthest first
         "The points farthest from their nearest centre, the zero point first among equals (the candidates of scikit-learn's empty-cluster rule)."
         c = np.ascontiguousarray(centres, np.float64)
-        D, X, L = _farthest(c, m, *self._grid[6:14])
+        D, X, L = _farthest(c, m, *self._grid[7:15])
         if self.n0:  # the zero point, at |c_k0|² from its centre
             cn = (c ** 2).sum(1)
             D, X, L = np.concatenate([[cn.min()], D]), np.concatenate([np.zeros((1, 5)), X]), np.concatenate([[cn.argmin()], L])
