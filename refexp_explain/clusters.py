@@ -345,7 +345,7 @@ def _lloyd_runs(init, # R×K×5 initial centres
         if not followed: C_out[r], it_out[r] = c, t
     return C_out, it_out, lead
 
-# %% ../nbs/03_clusters.ipynb #ee7476d5
+# %% ../nbs/03_clusters.ipynb #638b1879
 _ONES16, _SUM16x5 = np.ones(16), np.tile(np.eye(5), (16, 1))  # sums over a block's 16 children by matmul
 _LEVELS = 3  # block levels: 64×64, 16×16, 4×4 (each level splits a block into 4×4 children)
 
@@ -418,27 +418,24 @@ class GridKMeans:
         "scikit-learn's absolute tolerance: tol × mean per-feature variance of all pixels' vectors."
         return float(np.mean(self.ss / self.N - (self.s1 / self.N) ** 2) * tol)
 
-    def _pass(self, centres:np.ndarray, want_labels:bool)->tuple:
-        "One filtering pass for K×5 centres: (weights K, sums K×5, inertia, zero point's cluster, labels of the padded crop or None)."
+    def _pass(self, centres:np.ndarray)->tuple:
+        "One filtering pass for K×5 centres: (weights K, sums K×5, inertia, the zero point's cluster)."
         c = np.ascontiguousarray(centres, np.float64)
         W, S = np.empty(len(c)), np.empty(c.shape)
-        lab = np.empty((self.hp, self.wp) if want_labels else (1, 1), np.int32)
-        inertia, k0 = _filter_pass(c, *self._grid, W, S, lab, want_labels)
-        return W, S, inertia, k0, lab if want_labels else None
+        return (W, S) + _filter_pass(c, *self._grid, W, S, np.empty((1, 1), np.int32), False)
 
     def labels(self, centres:np.ndarray, # K×5 centres of one run
               )->np.ndarray: # int32 H×W labels
         "Every pixel's nearest centre (inactive pixels: the zero point's)."
-        _, _, _, k0, lab = self._pass(centres, True)
-        full = np.full((self.h, self.w), k0, np.int32)
-        crop = full[self.y0:self.y0 + self.hc, self.x0:self.x0 + self.wc]
-        A = self.A[:self.hc, :self.wc]
-        crop[A] = lab[:self.hc, :self.wc][A]
+        c = np.ascontiguousarray(centres, np.float64)
+        full = np.full((self.h, self.w), _sqnorms(c)[1], np.int32)  # the zero point's cluster, as the kernel finds it
+        W, S = np.empty(len(c)), np.empty(c.shape)
+        _filter_pass(c, *self._grid, W, S, full[self.y0:self.y0 + self.hc, self.x0:self.x0 + self.wc], True)  # writes the active pixels only
         return full
 
     def inertia(self, centres:np.ndarray)->float:
         "Σ over all pixels of the squared distance to the nearest centre (a block's part from its Σ |f|²: no pass over its pixels)."
-        return self._pass(centres, False)[2]
+        return self._pass(centres)[2]
 
     def farthest(self, centres:np.ndarray, # K×5 centres of one run
                  m:int, # how many points

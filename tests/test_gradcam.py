@@ -163,3 +163,16 @@ def test_corrupt_cache_entry_is_a_miss(scorer, ds, tmp_path):
     h = heatmap(img, 'the dog', scorer, cache)
     p = next((tmp_path / 'heatmaps').glob('*/*.npy')); p.write_bytes(b'garbage')
     assert np.array_equal(heatmap(img, 'the dog', scorer, cache), h)
+
+
+def test_compiled_jet_is_the_numpy_expression_bit_for_bit():
+    "The one-pass kernel for H×W maps gives the bits of the clipped-line NumPy expression (values outside [0, 1] and NaN included)."
+    from refexp_explain.gradcam import gradcam_jet
+    rng = np.random.default_rng(3)
+    v = np.concatenate([rng.uniform(-0.2, 1.2, 20000), np.linspace(0, 1, 4097), [np.nan, -0.0, 0.125, 0.375, 0.625, 0.875]]).astype(np.float32)
+    v4 = np.clip(v, 0, 1) * np.float32(4)
+    ref = np.stack([np.clip(v4 - 2, 0, 1), np.clip(np.minimum(v4, 4 - v4), 0, 1), np.clip(2 - v4, 0, 1)], -1)
+    got = gradcam_jet(v.reshape(1, -1))[0]
+    assert got.dtype == np.float32 and np.array_equal(got.view(np.uint32), ref.view(np.uint32))
+    w = v[:24102].reshape(2, -1)
+    assert np.array_equal(gradcam_jet(w), gradcam_jet(w[None])[0], equal_nan=True)  # the NumPy path for other shapes

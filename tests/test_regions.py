@@ -91,3 +91,13 @@ def test_edge_cases_of_k():
     assert num_clusters(heatmap_colours(np.zeros((30, 40)))) == 1
     assert num_clusters(heatmap_colours(np.full((30, 40), 0.5))) == 2
     assert num_clusters(heatmap_colours(np.full((5, 5), 0.5))) == 1
+
+
+def test_compiled_warm_mask_compares_like_numpy():
+    "float32 maps go through the compiled pass, compared in float32 as NumPy compares with a Python float."
+    rng = np.random.default_rng(0)
+    H = rng.uniform(0, 1, (50, 60, 3)).astype(np.float32)
+    for t in (0.1, 0.5, 0.9, 0.7):
+        H[0, :3, 0] = np.float32(t); H[1, :3, 1] = np.nextafter(np.float32(t), np.float32(1))  # at and just above the float32 threshold
+        assert np.array_equal(warm_mask(H, t), (H[..., 0] > t) | (H[..., 1] > t))
+    assert np.array_equal(warm_mask(H.astype(np.float64), 0.5), (H[..., 0] > 0.5) | (H[..., 1] > 0.5))
