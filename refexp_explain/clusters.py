@@ -667,7 +667,7 @@ def candidates_from_labels(labels:np.ndarray, # int H×W cluster labels
     out.sort(key=lambda d: (-round(d.activation, 12), -d.area, d.box[1], d.box[0]))
     return out
 
-# %% ../nbs/03_clusters.ipynb #aa46f345
+# %% ../nbs/03_clusters.ipynb #d93c0df7
 @dataclass(eq=False)
 class Stages:
     "Every intermediate result of stages 2 and 3 for one heatmap."
@@ -684,17 +684,21 @@ class Stages:
     @property
     def k(self)->int: return self.regions.k
 
+def _compute(name:str, fn): return fn()
+
 def run_stages(cam:np.ndarray, # float H×W Grad-CAM heatmap in [0, 1]
                params:Params=Params(),
                image:np.ndarray|None=None, # H×W×3 uint8 photo (only for features='image')
                cluster=None, # K-means step `(colours, mask, k, params, H_g) -> labels`; None: `cluster_labels` (a sweep passes a memoised one)
+               step=None, # `(name, compute) -> result` for the steps 'H', 'regions', 'H_g', 'mask', 'colours'; None: compute (a sweep passes a memoised one)
               )->Stages:
     "Stages 2 and 3 with all intermediate results."
-    H = heatmap_colours(cam, params)
-    regions = active_regions(H, params)
-    H_g = blur(H, params)
-    mask = cluster_mask(H_g, params)
-    colours = feature_colours(H_g, params, image)
+    s = step or _compute
+    H = s('H', lambda: heatmap_colours(cam, params))
+    regions = s('regions', lambda: active_regions(H, params))
+    H_g = s('H_g', lambda: blur(H, params))
+    mask = s('mask', lambda: cluster_mask(H_g, params))
+    colours = s('colours', lambda: feature_colours(H_g, params, image))
     if regions.k == 0: labels = np.zeros(mask.shape, np.int32)
     else: labels = (cluster or cluster_labels)(colours, mask, regions.k, params, H_g)
     bg = background_of(labels, mask)

@@ -23,11 +23,11 @@ from .evaluation import Prediction, score_prediction, summarise, outcome_labels,
 from . import gradcam
 
 # %% auto #0
-__all__ = ['LABEL_FREE', 'RANK_COLOURS', 'Heatmaps', 'select_samples', 'cache_heatmaps', 'labels_key', 'LabelMemo', 'staged',
-           'score_cam', 'grid_settings', 'one_at_a_time', 'summary_rows', 'sweep_records', 'summarise_sweep', 'sweep',
-           'sensitivity', 'plot_sensitivity', 'plot_map', 'odd_kernel', 'tie_weights', 'LatestOnly', 'SampleView',
-           'sample_view', 'render_sample', 'sample_html', 'dataset_table', 'outcome_bars', 'table_html', 'Explorer',
-           'explore']
+__all__ = ['LABEL_FREE', 'STEP_FREE', 'RANK_COLOURS', 'Heatmaps', 'select_samples', 'cache_heatmaps', 'labels_key', 'step_key',
+           'LabelMemo', 'staged', 'score_cam', 'grid_settings', 'one_at_a_time', 'summary_rows', 'sweep_records',
+           'summarise_sweep', 'sweep', 'sensitivity', 'plot_sensitivity', 'plot_map', 'odd_kernel', 'tie_weights',
+           'LatestOnly', 'SampleView', 'sample_view', 'render_sample', 'sample_html', 'dataset_table', 'outcome_bars',
+           'table_html', 'Explorer', 'explore']
 
 # %% ../nbs/05_sweep.ipynb #fc3838b0
 @dataclass
@@ -92,8 +92,17 @@ def cache_heatmaps(dataset, # a Dataset or the path of a dataset folder
         hits, misses = hits + h, misses + m
     return Heatmaps(cells, sizes, _scorer_info(scorer), hits, misses)
 
-# %% ../nbs/05_sweep.ipynb #8dce9a78
+# %% ../nbs/05_sweep.ipynb #46a9bdb8
 LABEL_FREE = ('t_h', 'min_area', 'connectivity', 'k_background', 'w_r', 'w_g', 'background_candidate')  # fields K-means does not see (t_h, min_area only via K)
+_KMEANS = ('max_iter', 'init', 'n_init', 'tol', 'seed', 'scaling', 'xy_weight', 'path', 'reduced_side', 'algorithm')
+_H_FREE = LABEL_FREE + _KMEANS + ('t_m', 'kernel', 'sigma', 'features')  # the colour map reads `colormap` only
+STEP_FREE = {  # per step of `run_stages`: the fields it does not read (any other field, a new one included, is part of its key)
+    'H': _H_FREE,
+    'regions': tuple(f for f in _H_FREE if f not in ('t_h', 'min_area', 'connectivity', 'k_background')),
+    'H_g': tuple(f for f in _H_FREE if f not in ('kernel', 'sigma')),
+    'mask': tuple(f for f in _H_FREE if f not in ('kernel', 'sigma', 't_m')),
+    'colours': tuple(f for f in _H_FREE if f not in ('kernel', 'sigma', 'features')),
+}
 
 def labels_key(params:Params, # the setting
                k:int, # K, from stage 2
@@ -101,32 +110,51 @@ def labels_key(params:Params, # the setting
     "What K-means depends on: K and every field of `params` except `LABEL_FREE`."
     return (int(k),) + tuple((f, v) for f, v in params.to_dict().items() if f not in LABEL_FREE)
 
+def step_key(params:Params, # the setting
+             name:str, # a step of `run_stages` (a key of `STEP_FREE`)
+            )->tuple:
+    "What a step of stages 2–3 depends on: every field of `params` except the step's `STEP_FREE`."
+    return (name,) + tuple((f, v) for f, v in params.to_dict().items() if f not in STEP_FREE[name])
+
+def _nbytes(v)->int:
+    "Memory of a step's result (its arrays)."
+    if isinstance(v, np.ndarray): return v.nbytes
+    return sum(a.nbytes for a in vars(v).values() if isinstance(a, np.ndarray)) if hasattr(v, '__dict__') else 0
+
 class LabelMemo:
-    "K-means labels by (sample, `labels_key`), least recently used dropped beyond `max_bytes` (thread-safe)."
-    def __init__(self, max_bytes:float=256e6): # memory bound of the stored labels
+    "K-means labels by (sample, `labels_key`), and the other steps' results by (sample, `step_key`); least recently used dropped beyond `max_bytes` (thread-safe)."
+    def __init__(self, max_bytes:float=256e6): # memory bound of the stored results
         self.max_bytes, self._d, self._bytes, self._lock = max_bytes, OrderedDict(), 0, threading.Lock()
         self.hits = self.misses = 0
     def get(self, key):
         with self._lock:
-            v = self._d.get(key)
-            if v is None: self.misses += 1; return None
-            self._d.move_to_end(key); self.hits += 1; return v
-    def put(self, key, labels:np.ndarray):
-        labels = labels.astype(np.uint8) if labels.size and labels.max() < 256 else labels  # K is small: a quarter of the memory
+            hit = self._d.get(key)
+            if hit is None: self.misses += 1; return None
+            self._d.move_to_end(key); self.hits += 1; return hit[0]
+    def _store(self, key, v, nbytes:int):
         with self._lock:
             if key in self._d: return
-            self._d[key] = labels; self._bytes += labels.nbytes
-            while self._bytes > self.max_bytes and len(self._d) > 1: self._bytes -= self._d.popitem(last=False)[1].nbytes
+            self._d[key] = (v, nbytes); self._bytes += nbytes
+            while self._bytes > self.max_bytes and len(self._d) > 1: self._bytes -= self._d.popitem(last=False)[1][1]
+    def put(self, key, labels:np.ndarray):
+        labels = labels.astype(np.uint8) if labels.size and labels.max() < 256 else labels  # K is small: a quarter of the memory
+        self._store(key, labels, labels.nbytes)
+    def step(self, key, compute:Callable):
+        "The stored result of a step, or `compute()` stored (results are treated as read-only)."
+        v = self.get(key)
+        if v is None: v = compute(); self._store(key, v, _nbytes(v))
+        return v
     def __len__(self): return len(self._d)
     def __repr__(self): return f"LabelMemo({len(self)} entries, {self._bytes / 1e6:.1f} MB, {self.hits} hits, {self.misses} misses)"
 
 def staged(cam:np.ndarray, # H×W heatmap in [0, 1]
            params:Params, # the setting
            image:np.ndarray|None=None, # the photo (features='image' only)
-           memo:LabelMemo|None=None, # where K-means labels are reused from (None: always computed)
+           memo:LabelMemo|None=None, # where K-means labels and the other steps' results are reused from (None: always computed)
            key=None, # the heatmap's identity in the memo (e.g. the sample id)
+           steps:bool=False, # also keep the steps before K-means (for many settings of one heatmap; they cost ~25 MB a 1024×768 map)
           )->Stages:
-    "`clusters.run_stages`, reusing K-means labels from `memo` when another setting posed the same K-means problem."
+    "`clusters.run_stages`, reusing K-means labels (and with `steps` every earlier step's result) from `memo` when another setting computed the same."
     if memo is None: return run_stages(cam, params, image)
     def memoised(colours, mask, k, params, H_g):
         mk = (key, labels_key(params, k))
@@ -135,9 +163,10 @@ def staged(cam:np.ndarray, # H×W heatmap in [0, 1]
             labels = cluster_labels(colours, mask, k, params, H_g)
             memo.put(mk, labels)
         return labels.astype(np.int32)
-    return run_stages(cam, params, image, memoised)
+    step = (lambda name, compute: memo.step((key, step_key(params, name)), compute)) if steps else None
+    return run_stages(cam, params, image, memoised, step)
 
-# %% ../nbs/05_sweep.ipynb #c24ec439
+# %% ../nbs/05_sweep.ipynb #05322817
 def score_cam(cam:np.ndarray, # H×W heatmap in [0, 1] of the sample
               sample:Sample, # the sample (its target box is the answer)
               params:Params, # the method's constants
@@ -145,9 +174,10 @@ def score_cam(cam:np.ndarray, # H×W heatmap in [0, 1] of the sample
               k:int=3, # candidates looked at
               threshold:float=0.0, # S above which a candidate finds the target
               memo:LabelMemo|None=None, # K-means labels to reuse between settings (see `staged`)
+              steps:bool=False, # reuse the earlier steps too (see `staged`)
              )->dict:
     "Stages 2–4 for one heatmap: ranked candidates, their S, the outcome (evaluation's rules) and their count."
-    cands = staged(cam, params, image, memo, sample.id).candidates
+    cands = staged(cam, params, image, memo, sample.id, steps).candidates
     rec = score_prediction(Prediction([[float(v) for v in c.box] for c in cands]), sample, k, threshold)
     return dict(sample=sample.id, image=sample.image.id, difficulty=sample.difficulty, n_candidates=len(cands), **rec)
 
@@ -180,7 +210,7 @@ def one_at_a_time(ranges:dict, # parameter → values to try, the others kept at
     "Settings that change one parameter at a time, for sensitivity plots."
     return [{}] + [{name: v} for name, vals in ranges.items() for v in vals]
 
-# %% ../nbs/05_sweep.ipynb #747dbcc1
+# %% ../nbs/05_sweep.ipynb #e4edfde8
 def _score_image(samples:list, cells:list, settings:list, k:int, threshold:float, shared:LabelMemo|None=None)->list:
     "Worker: every setting on every sample of one image (maps upsampled once, K-means shared between settings)."
     need_image = any(p.features == 'image' for p in settings)
@@ -191,7 +221,7 @@ def _score_image(samples:list, cells:list, settings:list, k:int, threshold:float
         memo = LabelMemo() if len(settings) > 1 else None  # this sample's K-means labels, shared by its settings
         for j, p in enumerate(settings):
             t0 = time.perf_counter()
-            r = score_cam(cam, s, p, image, k, threshold, memo if memo is not None else shared)
+            r = score_cam(cam, s, p, image, k, threshold, memo if memo is not None else shared, steps=memo is not None)
             r.update(setting=j, seconds=time.perf_counter() - t0)
             out.append(r)
     return out

@@ -4,7 +4,7 @@ import numpy as np, pandas as pd, pytest
 from refexp_explain.data import load_dataset, DIFFICULTIES
 from refexp_explain.regions import Params
 from refexp_explain import gradcam
-from refexp_explain.sweep import (cache_heatmaps, select_samples, sweep, sweep_records, summarise_sweep, grid_settings, one_at_a_time, sensitivity,
+from refexp_explain.sweep import (step_key, cache_heatmaps, select_samples, sweep, sweep_records, summarise_sweep, grid_settings, one_at_a_time, sensitivity,
                                   plot_sensitivity, plot_map, score_cam, odd_kernel, tie_weights, LatestOnly, sample_view,
                                   render_sample, dataset_table, explore, staged, LabelMemo, labels_key)
 from conftest import DATA, subset_images
@@ -121,10 +121,15 @@ def test_label_memo_gives_find_candidates(cached):
     for s in select_samples(ds, images)[::15]:
         cam = hm.cam(s.id)
         for p in grid:
-            a, b = find_candidates(cam, p), staged(cam, p, memo=memo, key=s.id).candidates
+            a, b = find_candidates(cam, p), staged(cam, p, memo=memo, key=s.id, steps=True).candidates
             assert [(c.box, c.activation, c.area, c.cluster) for c in a] == [(c.box, c.activation, c.area, c.cluster) for c in b], (s.id, p.diff())
             assert all(np.array_equal(c.mask, d.mask) for c, d in zip(a, b))
     assert memo.hits >= memo.misses > 0  # w_r never changes K-means: at least half the settings share
+    steps = [k[1][0] for k in memo._d if isinstance(k[1][0], str)]
+    assert steps.count('H') == len(select_samples(ds, images)[::15]) and steps.count('H_g') == 2 * steps.count('H')  # one colour map per heatmap, one blur per kernel
+    assert step_key(Params(t_h=0.5, w_r=0.1, kernel=7), 'H') == step_key(Params(), 'H') != step_key(Params(colormap='mpl_jet'), 'H')
+    assert step_key(Params(t_h=0.5), 'H_g') == step_key(Params(), 'H_g') != step_key(Params(sigma=1.5), 'H_g')
+    assert step_key(Params(t_m=0.4), 'regions') == step_key(Params(), 'regions') != step_key(Params(t_m=0.4), 'mask')
     assert labels_key(Params(t_h=0.5, w_r=0.1, min_area=9), 3) == labels_key(Params(), 3)
     assert len({labels_key(Params(), 4), labels_key(Params(), 3), labels_key(Params(kernel=7), 3), labels_key(Params(t_m=0.4), 3),
                 labels_key(Params(colormap='mpl_jet'), 3), labels_key(Params(seed=1), 3)}) == 6
