@@ -20,11 +20,11 @@ from .data import load_image
 
 # %% auto #0
 __all__ = ['COLORMAPS', 'ASSETS', 'COLOURS', 'LOCATIONS', 'EMPHASIS', 'PLACE_WORDS', 'STOP', 'RELATIONS', 'ATTRIBUTE_MARKERS',
-           'ING_NOT_VERBS', 'ED_NOT_VERBS', 'DETERMINERS', 'gradcam_jet', 'opencv_jet', 'mpl_jet', 'colormap',
-           'threshold_intervals', 'gradcam_cells', 'upsample_cam', 'grad_cam', 'Scorer', 'imagenet_classes',
-           'concept_groups', 'words', 'Parsed', 'parse', 'colour_membership', 'cell_mask', 'location_mask', 'mask_term',
-           'preprocess', 'Design', 'ConceptScorer', 'default_scorer', 'image_digest', 'HeatmapCache', 'heatmap_cells',
-           'heatmaps', 'heatmap']
+           'ING_NOT_VERBS', 'ED_NOT_VERBS', 'READER_VERSION', 'LIGHT_NOUNS', 'DETERMINERS', 'gradcam_jet', 'opencv_jet',
+           'mpl_jet', 'colormap', 'threshold_intervals', 'gradcam_cells', 'upsample_cam', 'grad_cam', 'Scorer',
+           'imagenet_classes', 'concept_groups', 'words', 'Parsed', 'parse', 'colour_membership', 'cell_mask',
+           'location_mask', 'mask_term', 'preprocess', 'Design', 'ConceptScorer', 'default_scorer', 'image_digest',
+           'HeatmapCache', 'heatmap_cells', 'heatmaps', 'heatmap']
 
 # %% ../nbs/01_gradcam.ipynb #9de6282a
 @njit(cache=True)
@@ -170,7 +170,7 @@ def concept_groups()->dict:
         out[alias] = out[noun]
     return out
 
-# %% ../nbs/01_gradcam.ipynb #36b47e84
+# %% ../nbs/01_gradcam.ipynb #e7e6c084
 COLOURS = {  # colour word → basic colour term (Berlin & Kay's eleven)
     'red': 'red', 'reddish': 'red', 'crimson': 'red', 'scarlet': 'red', 'maroon': 'red',
     'orange': 'orange', 'orangey': 'orange',
@@ -223,10 +223,13 @@ ING_NOT_VERBS = {'building', 'ring', 'string', 'king', 'wing', 'painting', 'clot
 ED_NOT_VERBS = {'bed', 'red', 'shed', 'sled', 'seed', 'weed', 'reed', 'sunbed', 'flowerbed', 'need', 'speed', 'steed', 'tweed',
                 'hundred', 'feed', 'bred'}
 
+READER_VERSION = 2  # of `words` / `parse`: part of the scorer's version, so a changed reader never reads stale heatmaps from the cache
+LIGHT_NOUNS = {'set', 'model', 'piece', 'pack', 'kind', 'type', 'pair', 'bunch', 'group', 'pile', 'stack'}  # heads that defer to their modifier
+
 def words(text:str)->list:
-    "Lower-cased words of `text` (NFKC-normalised runs of letters/digits, inner apostrophes kept)."
+    "Lower-cased words of `text` (NFKC-normalised runs of letters/digits, inner apostrophes and hyphens kept)."
     t = unicodedata.normalize('NFKC', str(text)).lower().replace('’', "'")
-    return re.findall(r"[^\W_]+(?:'[^\W_]+)*", t)
+    return re.findall(r"[^\W_]+(?:['-][^\W_]+)*", t)  # "see-through" is one word (not "see" + the marker "through")
 
 def _is_participle(w:str)->bool:
     return (len(w) > 4 and w.endswith('ing') and w not in ING_NOT_VERBS) or (len(w) > 4 and w.endswith('ed') and w not in ED_NOT_VERBS)
@@ -247,7 +250,7 @@ class Parsed:
         "The words of `ws` that name things (no stop, colour or location words)."
         return [w for w in ws if w not in STOP and w not in COLOURS and w not in LOCATIONS and not w.isdigit()]
 
-# %% ../nbs/01_gradcam.ipynb #5b0c9f50
+# %% ../nbs/01_gradcam.ipynb #d7211eed
 _PLACE_NOUNS = {'side', 'corner', 'edge', 'half', 'part', 'end', 'row', 'column', 'picture', 'image', 'photo', 'frame', 'scene',
                 'background', 'foreground', 'front', 'back'}
 DETERMINERS = {'the', 'a', 'an', 'this', 'these', 'those', 'that', 'some', 'any'}
@@ -308,7 +311,9 @@ def parse(expression:str, # a referring expression
     locations = [w for w in placed if w in LOCATIONS]
     axes = {LOCATIONS[w][0] for w in locations}
     locations = tuple(dict.fromkeys(locations + [w for w in opposite if LOCATIONS[w][0] not in axes]))  # only on an axis not named
-    return Parsed(expression, tuple(ws), tuple(head), content[-1] if content else '', segments, colours, locations,
+    noun = content[-1] if content else ''
+    if noun in LIGHT_NOUNS and len(content) > 1: noun = content[-2]  # "measuring spoon set", "space shuttle model": the modifier names the thing
+    return Parsed(expression, tuple(ws), tuple(head), noun, segments, colours, locations,
                   any(w in EMPHASIS for w in placed))
 
 # %% ../nbs/01_gradcam.ipynb #4308d6dd
@@ -415,7 +420,7 @@ class Design:
     ridge:float = 0.1  # 'fit' mode: ridge strength, relative to the mean squared norm of a cell's features
     def key(self)->str: return hashlib.sha1(json.dumps(self.__dict__, sort_keys=True).encode()).hexdigest()[:10]
 
-# %% ../nbs/01_gradcam.ipynb #d1829338
+# %% ../nbs/01_gradcam.ipynb #0822b2df
 def _cache_root(root=None)->Path:
     "The cache folder: `root`, else $REFEXP_CACHE, else ~/.cache/refexp-explain."
     return Path(root or os.environ.get('REFEXP_CACHE') or Path.home() / '.cache' / 'refexp-explain').expanduser()
@@ -429,7 +434,7 @@ class ConceptScorer:
                 ):
         if not isinstance(input_size, int) or input_size < 32: raise ValueError(f"input_size must be an integer ≥ 32, got {input_size!r}")
         self.input_size, self.design = input_size, design or Design()
-        self.version = f"1.{self.design.key()}"
+        self.version = f"{READER_VERSION}.{self.design.key()}"
         self._cache_root, self._lock = cache_root, threading.Lock()
         self._model = self._encoder = self._vocab = None
         self._text_memo = {}

@@ -176,3 +176,14 @@ def test_compiled_jet_is_the_numpy_expression_bit_for_bit():
     assert got.dtype == np.float32 and np.array_equal(got.view(np.uint32), ref.view(np.uint32))
     w = v[:24102].reshape(2, -1)
     assert np.array_equal(gradcam_jet(w), gradcam_jet(w[None])[0], equal_nan=True)  # the NumPy path for other shapes
+
+
+def test_reader_light_heads_and_hyphens():
+    "A light head noun defers to the word before it; hyphenated words stay whole (so 'see-through' starts no relation)."
+    from refexp_explain.gradcam import words, READER_VERSION
+    assert parse("measuring spoon set to the left of the ice cube tray").noun == 'spoon'
+    assert parse("the little space shuttle model on the right").noun == 'shuttle' and parse("a pack").noun == 'pack'
+    p = parse("see-through container with a blue cap near the salt")
+    assert p.noun == 'container' and p.head[-2:] == ('see-through', 'container')
+    assert words("Dark-haired girl's t-shirt") == ['dark-haired', "girl's", 't-shirt'] and words("a - b") == ['a', 'b']
+    assert ConceptScorer().version.startswith(f"{READER_VERSION}.")
