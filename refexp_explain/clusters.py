@@ -76,7 +76,7 @@ def kmeans_literal(W:np.ndarray, # H×W×5 feature image
                 random_state=params.seed, algorithm=params.algorithm).fit(X)
     return km.labels_.reshape(W.shape[:2]).astype(np.int32)
 
-# %% ../nbs/03_clusters.ipynb #03eda155
+# %% ../nbs/03_clusters.ipynb #96823d3d
 @njit(cache=True)
 def _sqnorms(c):
     "Squared norm of each centre, and the index of the smallest (first of equals): the zero point's centre."
@@ -269,11 +269,11 @@ def _relocate_empty(c, W, Sm, r4, c4, A, C, x0, y0, sx, sy, n0):
         if W[j] == 0: ne += 1
     cn, k0 = _sqnorms(c)
     D_, X, L = _farthest(c, ne, r4, c4, A, C, x0, y0, sx, sy)
-    pi, zero_taken = 0, False
+    pi, zeros_left = 0, n0
     for e in range(K):
         if W[e] != 0: continue
-        if n0 > 0 and not zero_taken and (pi >= len(D_) or cn[k0] >= D_[pi]):  # an inactive pixel (weight 1 of the zero point)
-            zero_taken = True
+        if zeros_left > 0 and (pi >= len(D_) or cn[k0] >= D_[pi]):  # an inactive pixel (weight 1 of the zero point; all at |c_k0|²)
+            zeros_left -= 1
             W[k0] -= 1; Sm[e] = 0.0; W[e] = 1
         elif pi < len(D_):
             k = L[pi]
@@ -335,10 +335,9 @@ def _lloyd_runs(init, # R×K×5 initial centres
                 if W[j] == 0:
                     _relocate_empty(c, W, Sm, r4, c4, A, C, x0, y0, sx, sy, n0); last_reloc[r] = t; break
             shift = 0.0
-            for j in range(K):
-                if W[j] > 0:
-                    for q in range(D):
-                        v = Sm[j, q] / W[j]; shift += (v - c[j, q]) ** 2; c[j, q] = v
+            for j in range(K):  # the mean; a cluster left without weight keeps its (zero) sum, as scikit-learn's _average_centers does
+                for q in range(D):
+                    v = Sm[j, q] / W[j] if W[j] > 0 else Sm[j, q]; shift += (v - c[j, q]) ** 2; c[j, q] = v
             t += 1
             if shift <= tol_abs: conv[r] = True; break
         if not followed: C_out[r], it_out[r] = c, t

@@ -218,3 +218,17 @@ def test_duplicate_zero_centres_relocate_like_scikit_learn():
     km = KMeans(k, init=init[0], n_init=1, max_iter=300, tol=1e-4).fit(X)
     assert (G.labels(c[0]).ravel() == km.labels_).all() and n[0] == km.n_iter_
     assert inertia[0] == pytest.approx(km.inertia_, rel=1e-9)
+
+
+@pytest.mark.parametrize('k', [3, 4])
+def test_several_empty_clusters_relocate_like_scikit_learn(k):
+    "K copies of one active pixel: all clusters but one are empty at once and are refilled in one step, as scikit-learn does."
+    st = run_stages(TWO)
+    G = GridKMeans(st.colours, st.mask, *xy_scale(st.mask.shape))
+    X = features(st.colours, st.mask).reshape(-1, 5)
+    act = np.flatnonzero(st.mask.ravel())
+    init = np.repeat(X[act[np.argmax((X[act] ** 2).sum(1))]][None], k, 0)[None]
+    c, inertia, n = G.fit(init)
+    km = KMeans(k, init=init[0], n_init=1, max_iter=300, tol=1e-4).fit(X)
+    assert (G.labels(c[0]).ravel() == km.labels_).all() and n[0] == km.n_iter_
+    assert inertia[0] == pytest.approx(km.inertia_, rel=1e-9)
