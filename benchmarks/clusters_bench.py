@@ -63,7 +63,7 @@ def stage_split(samples, P):
         Hg = tm('blur', lambda: blur(H, P)); M = tm('clustered mask', lambda: cluster_mask(Hg, P))
         G = tm('GridKMeans: block statistics', lambda: GridKMeans(Hg, M, *xy_scale(M.shape, P)))
         init = tm('random init (10 runs)', lambda: G.random_init(R.k, P.n_init, P.seed))
-        c, I, n = tm('Lloyd, 10 runs in lock-step', lambda: G.fit(init, P.max_iter, P.tol))
+        c, I, n = tm('Lloyd, 10 runs (kernel)', lambda: G.fit(init, P.max_iter, P.tol))
         lab = tm('labels of the best run', lambda: G.labels(c[int(np.argmin(I))]))
         tm('parts, activation, ranking', lambda: candidates_from_labels(lab, H, P, background_of(lab, M)))
         tm('TOTAL find_candidates', lambda: find_candidates(cam, P))

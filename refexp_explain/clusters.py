@@ -343,7 +343,7 @@ def _lloyd_runs(init, # R×K×5 initial centres
         if not followed: C_out[r], it_out[r] = c, t
     return C_out, it_out, lead
 
-# %% ../nbs/03_clusters.ipynb #638b1879
+# %% ../nbs/03_clusters.ipynb #503ac1a4
 _ONES16, _SUM16x5 = np.ones(16), np.tile(np.eye(5), (16, 1))  # sums over a block's 16 children by matmul
 _LEVELS = 3  # block levels: 64×64, 16×16, 4×4 (each level splits a block into 4×4 children)
 
@@ -416,12 +416,6 @@ class GridKMeans:
         "scikit-learn's absolute tolerance: tol × mean per-feature variance of all pixels' vectors."
         return float(np.mean(self.ss / self.N - (self.s1 / self.N) ** 2) * tol)
 
-    def _pass(self, centres:np.ndarray)->tuple:
-        "One filtering pass for K×5 centres: (weights K, sums K×5, inertia, the zero point's cluster)."
-        c = np.ascontiguousarray(centres, np.float64)
-        W, S = np.empty(len(c)), np.empty(c.shape)
-        return (W, S) + _filter_pass(c, *self._grid, W, S, np.empty((1, 1), np.int32), False)
-
     def labels(self, centres:np.ndarray, # K×5 centres of one run
               )->np.ndarray: # int32 H×W labels
         "Every pixel's nearest centre (inactive pixels: the zero point's)."
@@ -433,7 +427,8 @@ class GridKMeans:
 
     def inertia(self, centres:np.ndarray)->float:
         "Σ over all pixels of the squared distance to the nearest centre (a block's part from its Σ |f|²: no pass over its pixels)."
-        return self._pass(centres)[2]
+        c = np.ascontiguousarray(centres, np.float64)
+        return _filter_pass(c, *self._grid, np.empty(len(c)), np.empty(c.shape), np.empty((1, 1), np.int32), False)[0]
 
     def farthest(self, centres:np.ndarray, # K×5 centres of one run
                  m:int, # how many points
