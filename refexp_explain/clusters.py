@@ -230,19 +230,54 @@ def _filter_pass(c, # K×5 centres
 @njit(cache=True)
 def _farthest(c, # K×5 centres
               m, # how many points
-              r4, c4, A, C, x0, y0, sx, sy, # the grid's pixels
+              n, mid, half, off, r4, c4, A, C, x0, y0, sx, sy, # the grid's blocks and pixels
              ):
-    "The m active pixels farthest from their nearest centre, farthest first: (squared distances, features m×5, nearest centres)."
+    "The m active pixels farthest from their nearest centre, farthest first, the first in block order among equals: (squared distances, features m×5, nearest centres). Only the 4×4 blocks whose bound allows one of them are read."
     K, D = c.shape
     cn, _ = _sqnorms(c)
     allk = np.arange(K)
+    g0, nb = off[len(off) - 2], len(r4)  # the 4×4 blocks are the grid's last level
+    ub = np.full(nb, -1.0)  # per block: an upper bound of its pixels' squared distance to their nearest centre (empty: −1)
+    for b in range(nb):
+        g = g0 + b
+        if n[g] == 0: continue
+        best = np.inf
+        for k in range(K):
+            t = 0.0
+            for q in range(D):
+                e = abs(mid[g, q] - c[k, q]) + half[g, q]; t += e * e
+            if t < best: best = t
+        ub[b] = best * (1.0 + 1e-9) + 1e-12  # (a margin for rounding)
+    x = np.empty(D)
+    # a lower bound of the m-th largest distance: the m-th largest among the pixels of the m blocks of largest bound
+    ub2, d_m, seen = ub.copy(), -np.inf, np.empty(0)
+    top = np.empty(m, np.int64); nt = 0
+    for p in range(m):
+        ib = 0
+        for b in range(nb):
+            if ub2[b] > ub2[ib]: ib = b
+        if ub2[ib] < 0: break
+        top[nt] = ib; nt += 1; ub2[ib] = -1.0
+    if nt == m and m > 0:
+        cnt = 0
+        for i in range(nt): cnt += int(n[g0 + top[i]])
+        seen = np.empty(cnt); i2 = 0
+        for i in range(nt):
+            b = top[i]
+            for rr in range(r4[b], r4[b] + 4):
+                for cc in range(c4[b], c4[b] + 4):
+                    if not A[rr, cc]: continue
+                    _pixel(x, rr, cc, C, x0, y0, sx, sy)
+                    seen[i2] = _d2(x, c[_nearest(x, c, cn, allk, K)]); i2 += 1
+        d_m = np.sort(seen)[cnt - m]
+    # every pixel of the m farthest is in a block whose bound reaches d_m: read those blocks, in block order
     npx = 0
-    for rr in range(A.shape[0]):
-        for cc in range(A.shape[1]):
-            if A[rr, cc]: npx += 1
+    for b in range(nb):
+        if ub[b] >= d_m: npx += int(n[g0 + b])
     dist = np.empty(npx); near = np.empty(npx, np.int64); pos = np.empty((npx, 2), np.int64)
-    x = np.empty(D); i = 0
-    for b in range(len(r4)):  # block order
+    i = 0
+    for b in range(nb):  # block order
+        if ub[b] < d_m: continue
         for rr in range(r4[b], r4[b] + 4):
             for cc in range(c4[b], c4[b] + 4):
                 if not A[rr, cc]: continue
@@ -261,14 +296,14 @@ def _farthest(c, # K×5 centres
     return D_, X, L
 
 @njit(cache=True)
-def _relocate_empty(c, W, Sm, r4, c4, A, C, x0, y0, sx, sy, n0):
+def _relocate_empty(c, W, Sm, n, mid, half, off, r4, c4, A, C, x0, y0, sx, sy, n0):
     "scikit-learn's rule for empty clusters (in place on W, Sm): each takes one of the points farthest from their centres."
     K = c.shape[0]
     ne = 0
     for j in range(K):
         if W[j] == 0: ne += 1
     cn, k0 = _sqnorms(c)
-    D_, X, L = _farthest(c, ne, r4, c4, A, C, x0, y0, sx, sy)
+    D_, X, L = _farthest(c, ne, n, mid, half, off, r4, c4, A, C, x0, y0, sx, sy)
     pi, zeros_left = 0, n0
     for e in range(K):
         if W[e] != 0: continue
@@ -333,7 +368,7 @@ def _lloyd_runs(init, # R×K×5 initial centres
             _filter_pass(c, n, S, Q, mid, half, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, W, Sm, nolab, False)
             for j in range(K):
                 if W[j] == 0:
-                    _relocate_empty(c, W, Sm, r4, c4, A, C, x0, y0, sx, sy, n0); last_reloc[r] = t; break
+                    _relocate_empty(c, W, Sm, n, mid, half, off, r4, c4, A, C, x0, y0, sx, sy, n0); last_reloc[r] = t; break
             shift = 0.0
             for j in range(K):  # the mean; a cluster left without weight keeps its (zero) sum, as scikit-learn's _average_centers does
                 for q in range(D):
@@ -435,7 +470,7 @@ class GridKMeans:
                 )->tuple: # (m×5 features, m nearest centres): the m points farthest from their nearest centre, farthest first
         "The points farthest from their nearest centre, the zero point first among equals (the candidates of scikit-learn's empty-cluster rule)."
         c = np.ascontiguousarray(centres, np.float64)
-        D, X, L = _farthest(c, m, *self._grid[7:15])
+        D, X, L = _farthest(c, m, *self._grid[:1], *self._grid[3:6], *self._grid[7:15])
         if self.n0:  # the zero point, at |c_k0|² from its centre
             cn = (c ** 2).sum(1)
             D, X, L = np.concatenate([[cn.min()], D]), np.concatenate([np.zeros((1, 5)), X]), np.concatenate([[cn.argmin()], L])

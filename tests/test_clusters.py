@@ -6,6 +6,7 @@ from refexp_explain.regions import Params
 from refexp_explain.clusters import (Candidate, GridKMeans, find_candidates, run_stages, features, xy_scale, cluster_labels,
                                      kmeans_exact, kmeans_literal, candidates_from_labels, background_of)
 from refexp_explain.regions import components
+from refexp_explain.clusters import _farthest
 
 
 def blob(shape, cy, cx, s, peak):
@@ -192,6 +193,25 @@ def test_farthest_is_the_brute_force_farthest():
         F, lab = G.farthest(c, 2)
         assert np.allclose(F, X[order]) and (lab == d.argmin(1)[order]).all()
 
+
+
+def test_farthest_reads_only_blocks_that_can_hold_them_and_keeps_the_tie_order():
+    "On a large grid with many equal distances, the bounded search returns the brute force's m farthest, the first in block order among equals."
+    rng = np.random.default_rng(1)
+    colours = (rng.integers(0, 4, (300, 420, 3)) / 3).astype(np.float32)  # 64 colours: many ties
+    mask = np.zeros((300, 420), bool); mask[20:290, 35:400] = rng.random((270, 365)) < 0.7
+    G = GridKMeans(colours, mask, *xy_scale(mask.shape))
+    rr, cc = np.nonzero(G.A)  # the active pixels in the kernel's order: 4×4 blocks in quadtree order, then row-major inside
+    blk = np.empty((G.hp // 4, G.wp // 4), int); blk[G.r4 // 4, G.c4 // 4] = np.arange(len(G.r4))
+    o = np.lexsort(((rr % 4) * 4 + cc % 4, blk[rr // 4, cc // 4])); rr, cc = rr[o], cc[o]
+    X = np.concatenate([np.stack([(cc + G.x0) * G.sx, (rr + G.y0) * G.sy], 1), G.C[rr, cc].astype(np.float64)], 1)
+    for _ in range(4):
+        c = X[rng.choice(len(X), 5, replace=False)]
+        d = ((X[:, None] - c[None]) ** 2).sum(-1).min(1)
+        for m in (1, 3, 6):
+            D, F, _ = _farthest(c, m, *G._grid[:1], *G._grid[3:6], *G._grid[7:15])  # the kernel (G.farthest adds the zero point)
+            top = np.argsort(-d, kind='stable')[:m]
+            assert np.allclose(D, d[top], atol=1e-12, rtol=0) and np.array_equal(F, X[top])
 
 def test_duplicate_runs_are_followed_not_repeated():
     "Runs that start (or become) equal end equal; the result per run is the one each would have alone."
