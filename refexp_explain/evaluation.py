@@ -8,6 +8,7 @@ import json, math, platform, sys, time, zlib
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
+from contextlib import contextmanager
 from typing import Callable, Sequence
 
 import numpy as np
@@ -21,14 +22,16 @@ from .regions import Params
 from joblib import Parallel, delayed, effective_n_jobs
 from .clusters import find_candidates
 from . import gradcam
+import torch
 
 # %% auto #0
-__all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'SUMMARY_COLUMNS', 'iou', 'diou', 'ordinal', 'outcome_labels',
-           'outcome', 'pointing', 'StatResult', 'expected_counts', 'chi2_independence', 'fisher_exact', 'mcnemar',
-           'choose_test', 'bootstrap_ci', 'Prediction', 'Method', 'register_method', 'get_method', 'candidate_boxes',
-           'gradcam_method', 'centre_method', 'random_boxes', 'random_method', 'score_prediction', 'summarise',
-           'Results', 'select_images', 'evaluate', 'Comparison', 'compare', 'plot_outcomes', 'show_gallery',
-           'markdown_table', 'summary_table', 'report_markdown', 'save_results', 'load_results']
+__all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'QUEUED', 'SUMMARY_COLUMNS', 'iou', 'diou', 'ordinal',
+           'outcome_labels', 'outcome', 'pointing', 'StatResult', 'expected_counts', 'chi2_independence',
+           'fisher_exact', 'mcnemar', 'choose_test', 'bootstrap_ci', 'Prediction', 'Method', 'register_method',
+           'get_method', 'candidate_boxes', 'Upsampled', 'gradcam_method', 'centre_method', 'random_boxes',
+           'random_method', 'score_prediction', 'summarise', 'Results', 'select_images', 'evaluate', 'Comparison',
+           'compare', 'plot_outcomes', 'show_gallery', 'markdown_table', 'summary_table', 'report_markdown',
+           'save_results', 'load_results']
 
 # %% ../nbs/04_evaluation.ipynb #d70851ed
 def _boxes(boxes, what:str='box')->np.ndarray:
@@ -263,15 +266,23 @@ def candidate_boxes(cam:np.ndarray, # float H×W heatmap in [0, 1], or the layer
     if size is not None: cam = gradcam.upsample_cam(cam, size)
     return [[float(v) for v in c.box] for c in find_candidates(cam, params, image=image)]
 
+class Upsampled:
+    "A layer-resolution CAM that becomes the H×W map (`gradcam.upsample_cam`) when read as an array (`np.asarray`): a `Prediction.heatmap` made only when it is scored."
+    def __init__(self, cells:np.ndarray, size:tuple): self.cells, self.size = cells, tuple(size)
+    def __array__(self, dtype=None, copy=None):
+        a = gradcam.upsample_cam(self.cells, self.size)
+        return a if dtype is None else a.astype(dtype)
+
 def gradcam_method(image:np.ndarray, samples:list, params:Params, scorer=None, cache=None, parallel=None, **ctx)->list:
     "The paper's method: Grad-CAM heatmap of the expression, clustered into ranked candidate regions."
     img = load_image(image)
     cells = gradcam.heatmap_cells(img, [s.expression for s in samples], scorer=scorer, cache=cache)
     photo = img if params.features == 'image' else None  # workers get the photo only when the features use it
-    cams = [gradcam.upsample_cam(c, img.shape[:2]) for c in cells]  # for the pointing game
     if parallel is None or getattr(parallel, 'local', False):  # in this process: cluster the maps just made
+        cams = [gradcam.upsample_cam(c, img.shape[:2]) for c in cells]  # (also for the pointing game)
         tasks = [delayed(candidate_boxes)(cam, params, photo) for cam in cams]
-    else:  # a worker gets the cells (a few hundred bytes), not the 3 MB map, and upsamples them itself
+    else:  # a worker gets the cells (a few hundred bytes), not the 3 MB map, and upsamples them itself;
+        cams = [Upsampled(c, img.shape[:2]) for c in cells]  # this process upsamples them for the pointing game when it scores them, while the workers run
         tasks = [delayed(candidate_boxes)(c, params, photo, img.shape[:2]) for c in cells]
     boxes = parallel(tasks) if parallel is not None else [f(*a, **kw) for f, a, kw in tasks]
     return [Prediction(b, cam) for b, cam in zip(boxes, cams)]
@@ -416,24 +427,33 @@ def select_images(ds:Dataset, images)->list:
     return images
 
 class _Pending:
-    "A worker's answer, filled in when `_Batches.flush` runs the batch it is in."
+    "A worker's answer, filled in when `_Batches.results` reaches it."
     __slots__ = ('value',)
 
 class _Batches:
-    "What `evaluate` passes to methods as `parallel`: a callable like `joblib.Parallel` that queues the tasks and returns placeholders; `flush` runs everything queued in one call over the workers."
+    "What `evaluate` passes to methods as `parallel`: a callable like `joblib.Parallel` that queues the tasks and returns placeholders; `results` runs everything queued in one call over the workers."
     def __init__(self, par, local:bool): self.par, self.local, self.tasks, self.slots = par, local, [], []  # local: the tasks run in this process
     def __call__(self, tasks)->list:
         slots = [_Pending() for _ in tasks]
         self.tasks += list(tasks); self.slots += slots
         return slots
     def __len__(self): return len(self.tasks)
-    def flush(self)->int:
-        "Run the queued tasks; returns how many ran."
-        n = len(self.tasks)
-        if n:
-            for slot, v in zip(self.slots, self.par(self.tasks)): slot.value = v
+    def results(self):
+        "Run the queued tasks, filling their placeholders in order; yields after each (the caller can use the answers while later tasks run)."
+        tasks, slots = self.tasks, self.slots
         self.tasks, self.slots = [], []
-        return n
+        if tasks:
+            for slot, v in zip(slots, self.par(tasks)): slot.value = v; yield slot
+
+QUEUED = 1024  # tasks queued for workers before they run (see `evaluate`)
+
+@contextmanager
+def _torch_threads(n:int|None):
+    "PyTorch's intra-op threads set to n inside the block (None: unchanged)."
+    if n is None: yield; return
+    old = torch.get_num_threads(); torch.set_num_threads(n)
+    try: yield
+    finally: torch.set_num_threads(old)
 
 def evaluate(dataset, # a Dataset, or the path of a dataset folder
              method:str='gradcam', # a name in METHODS
@@ -464,21 +484,33 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
         if s.image.id in by_image: by_image[s.image.id].append(s)
     records, t_start = [], time.perf_counter()
     workers = 1 if n_jobs is None else n_jobs  # (joblib.parallel_config may set more; the batch only needs to be long enough)
-    batch = 8 * max(abs(workers), 2)  # tasks queued before the workers run them: no image waits for its slowest expression
-    with tqdm(total=sum(map(len, by_image.values())), desc=method, unit='expr', disable=not progress, leave=False) as bar, Parallel(n_jobs=n_jobs) as par:
-        batches = _Batches(par, effective_n_jobs(n_jobs) == 1)
+    local = effective_n_jobs(n_jobs) == 1
+    # tasks queued before the workers run them: in this process, a few images' full-size maps; over workers, whose tasks hold only
+    # the cells, long queues (each run of the queue ends with its slowest task while the other workers wait)
+    batch = 8 * max(abs(workers), 2) if local else QUEUED
+    try: par = Parallel(n_jobs=n_jobs, return_as='generator')  # answers as they arrive: this process scores them meanwhile
+    except ValueError: par = Parallel(n_jobs=n_jobs)  # (a backend without generators, e.g. multiprocessing or Dask: all at once)
+    with tqdm(total=sum(map(len, by_image.values())), desc=method, unit='expr', disable=not progress, leave=False) as bar, par:
+        batches = _Batches(par, local)
         if 'parallel' in m.needs: ctx_run['parallel'] = batches
         queue = []  # (image id, samples, predictions, seconds per sample in the method) awaiting their workers' answers
 
         def score_queue():
-            t = time.perf_counter(); n = batches.flush(); share = (time.perf_counter() - t) / max(n, 1)
-            for iid, samples, preds, dt in queue:
+            t, n, answers, waited = time.perf_counter(), len(batches), batches.results(), []
+            with _torch_threads(None if local else 1):  # while workers run, this process's scoring (upsampling for the pointing game) takes one core, not all
+              for iid, samples, preds, dt in queue:
                 for s, p in zip(samples, preds):
                     pending = isinstance(p.boxes, _Pending)
-                    if pending: p = Prediction(p.boxes.value, p.heatmap)
+                    if pending:
+                        while not hasattr(p.boxes, 'value'): next(answers)  # (they arrive in the order queued)
+                        p = Prediction(p.boxes.value, p.heatmap)
                     records.append(dict(image=iid, target=s.target.id, sample=s.id, expression=s.expression, difficulty=s.difficulty,
-                                        box=[float(v) for v in s.target.box], **score_prediction(p, s, k, threshold), seconds=dt + share * pending))
+                                        box=[float(v) for v in s.target.box], **score_prediction(p, s, k, threshold), seconds=dt))
+                    if pending: waited.append(records[-1])
                 bar.update(len(samples))
+              for _ in answers: pass
+            share = (time.perf_counter() - t) / max(n, 1)  # the queue's run, shared by its tasks
+            for r in waited: r['seconds'] += share
             queue.clear()
 
         for iid, samples in by_image.items():
