@@ -8,7 +8,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import cv2
-from sklearn.cluster import KMeans
 from numba import njit
 
 from .regions import Params, ActiveRegions, check_cam, heatmap_colours, active_regions, warm_mask, components
@@ -16,8 +15,8 @@ from .regions import Params, ActiveRegions, check_cam, heatmap_colours, active_r
 # %% auto #0
 __all__ = ['blur', 'cluster_mask', 'feature_colours', 'xy_scale', 'features', 'kmeans_literal', 'uniform_choice', 'GridKMeans',
            'kmeans_exact', 'best_run', 'kmeans_reduced', 'cluster_labels', 'background_of', 'Candidate',
-           'activation_map', 'candidates_from_labels', 'Stages', 'run_stages', 'find_candidates', 'show_candidates',
-           'cluster_image', 'show_stages']
+           'activation_map', 'candidates_from_labels', 'Stages', 'run_stages', 'find_candidates', 'candidate_boxes',
+           'show_candidates', 'cluster_image', 'show_stages']
 
 # %% ../nbs/03_clusters.ipynb #d14995de
 def blur(H:np.ndarray, # H×W×3 float32 colour-mapped heatmap (or any image)
@@ -71,6 +70,7 @@ def kmeans_literal(W:np.ndarray, # H×W×5 feature image
                    params:Params=Params(), # uses init, n_init, max_iter, tol, seed, algorithm
                   )->np.ndarray: # int32 H×W cluster labels
     "scikit-learn K-means over every pixel's feature vector."
+    from sklearn.cluster import KMeans  # (imported here: worker processes that never call it start faster)
     X = W.reshape(-1, W.shape[-1])
     km = KMeans(k, init=params.init, n_init=params.n_init, max_iter=params.max_iter, tol=params.tol,
                 random_state=params.seed, algorithm=params.algorithm).fit(X)
@@ -158,6 +158,7 @@ def _filter_pass(c, # K×5 centres
                  n, S, Q, mid, half, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, # the grid (`GridKMeans._grid`)
                  W, Sm, # out: K weights, K×5 feature sums (the zero point included)
                  lab, want_lab, # out: labels of the padded crop's active pixels, if want_lab
+                 want_inertia=True, # also sum the inertia (Lloyd's steps do not need it: 0 is returned)
                 ):
     "One exact assignment step by the filtering algorithm; returns (inertia, the zero point's cluster)."
     K, D = c.shape
@@ -195,9 +196,11 @@ def _filter_pass(c, # K×5 centres
                 keep[nk] = z; nk += 1
             if nk == 1:  # the whole block belongs to k*
                 W[ks] += n[g]
-                sc = 0.0
-                for q in range(D): Sm[ks, q] += S[g, q]; sc += S[g, q] * c[ks, q]
-                inertia += max(Q[g] - 2.0 * sc + n[g] * cn[ks], 0.0)  # Σ |p − c|² over the block's pixels
+                for q in range(D): Sm[ks, q] += S[g, q]
+                if want_inertia:
+                    sc = 0.0
+                    for q in range(D): sc += S[g, q] * c[ks, q]
+                    inertia += max(Q[g] - 2.0 * sc + n[g] * cn[ks], 0.0)  # Σ |p − c|² over the block's pixels
                 if want_lab:
                     s = 4 << (2 * (nlev - 1 - lev))
                     f4 = b * (s // 4) * (s // 4)  # its first 4×4 block (quadtree order)
@@ -222,7 +225,7 @@ def _filter_pass(c, # K×5 centres
                         kb = _nearest(x, c, cn, keep, nk)
                         W[kb] += 1.0
                         for q in range(D): Sm[kb, q] += x[q]
-                        inertia += _d2(x, c[kb])
+                        if want_inertia: inertia += _d2(x, c[kb])
                         if want_lab: lab[rr, cc] = kb
     W[k0] += n0
     return inertia + n0 * cn[k0], k0
@@ -365,7 +368,7 @@ def _lloyd_runs(init, # R×K×5 initial centres
                 if followed: break
             if followed or t == max_iter: break
             hist[r, t] = c; hist_n[r] = t + 1
-            _filter_pass(c, n, S, Q, mid, half, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, W, Sm, nolab, False)
+            _filter_pass(c, n, S, Q, mid, half, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, W, Sm, nolab, False, False)
             for j in range(K):
                 if W[j] == 0:
                     _relocate_empty(c, W, Sm, n, mid, half, off, r4, c4, A, C, x0, y0, sx, sy, n0); last_reloc[r] = t; break
@@ -525,8 +528,14 @@ def kmeans_exact(colours:np.ndarray, # H×W×3 feature colours
     c, inertia, _ = G.fit(init, params.max_iter, params.tol)
     return best_run(G, c, inertia)[1]
 
-def _same_clustering(a:np.ndarray, b:np.ndarray, k:int)->bool:
+def _same_clustering(a:np.ndarray, b:np.ndarray, k:int,
+                     G:GridKMeans|None=None, # the grid of both labellings: outside its crop every pixel has one label in each (the zero point's), so one pair stands for them
+                    )->bool:
     "scikit-learn's `_is_same_clustering`: every cluster of `a` lies within one cluster of `b` (a k×k contingency table, no sort)."
+    if G is not None and G.hc * G.wc < a.size:
+        crop = np.s_[G.y0:G.y0 + G.hc, G.x0:G.x0 + G.wc]
+        out = (0, 0) if G.y0 or G.x0 else ((G.h - 1, 0) if G.y0 + G.hc < G.h else (0, G.w - 1))  # a pixel outside the crop
+        a, b = np.append(a[crop], a[out]), np.append(b[crop], b[out])
     t = np.bincount(a.ravel().astype(np.int64) * k + b.ravel(), minlength=k * k).reshape(k, k)
     return bool(((t > 0).sum(1) <= 1).all())
 
@@ -540,7 +549,7 @@ def best_run(G:GridKMeans, # the grid the runs were fitted on
     for i in range(1, len(inertia)):
         if inertia[i] < inertia[best]:
             lab = G.labels(centres[i])
-            if not _same_clustering(lab, best_labels, k): best, best_labels = i, lab
+            if not _same_clustering(lab, best_labels, k, G): best, best_labels = i, lab
     return best, best_labels
 
 # %% ../nbs/03_clusters.ipynb #f2822d06
@@ -740,6 +749,17 @@ def find_candidates(cam:np.ndarray, # float H×W Grad-CAM heatmap in [0, 1] (at 
                    )->list: # list[Candidate], ranked by activation, best first
     "Ranked candidate regions of a heatmap (stages 2 and 3 of Algorithm 1)."
     return run_stages(cam, params, image).candidates
+
+def candidate_boxes(cam:np.ndarray, # float H×W heatmap in [0, 1], or the layer-resolution cells with `size`
+                    params:Params, # stages 2–3 constants
+                    image:np.ndarray|None=None, # the photo (only read when params.features == 'image')
+                    size:tuple|None=None, # (H, W): `cam` is an h×w map of cells, upsampled here (`gradcam.upsample_cam`)
+                   )->list: # ranked [x1, y1, x2, y2] boxes
+    "The boxes of `find_candidates`, as plain floats: what a worker process sends back (it imports this module, not the evaluation's)."
+    if size is not None:
+        from .gradcam import upsample_cam
+        cam = upsample_cam(cam, size)
+    return [[float(v) for v in c.box] for c in find_candidates(cam, params, image=image)]
 
 # %% ../nbs/03_clusters.ipynb #93e33628
 _BOX_COLOURS = ('#ff3030', '#ffd000', '#30ff60', '#30a0ff', '#ff60ff', '#ffffff')

@@ -20,7 +20,7 @@ from tqdm.auto import tqdm
 from .data import DIFFICULTIES, Dataset, Sample, load_dataset, load_image
 from .regions import Params
 from joblib import Parallel, delayed, effective_n_jobs
-from .clusters import find_candidates
+from .clusters import find_candidates, candidate_boxes
 from . import gradcam
 import torch
 
@@ -28,10 +28,10 @@ import torch
 __all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'QUEUED', 'SUMMARY_COLUMNS', 'iou', 'diou', 'ordinal',
            'outcome_labels', 'outcome', 'pointing', 'StatResult', 'expected_counts', 'chi2_independence',
            'fisher_exact', 'mcnemar', 'choose_test', 'bootstrap_ci', 'Prediction', 'Method', 'register_method',
-           'get_method', 'candidate_boxes', 'Upsampled', 'gradcam_method', 'centre_method', 'random_boxes',
-           'random_method', 'score_prediction', 'summarise', 'Results', 'select_images', 'evaluate', 'Comparison',
-           'compare', 'plot_outcomes', 'show_gallery', 'markdown_table', 'summary_table', 'report_markdown',
-           'save_results', 'load_results']
+           'get_method', 'Upsampled', 'gradcam_method', 'centre_method', 'random_boxes', 'random_method',
+           'score_prediction', 'summarise', 'Results', 'select_images', 'evaluate', 'Comparison', 'compare',
+           'plot_outcomes', 'show_gallery', 'markdown_table', 'summary_table', 'report_markdown', 'save_results',
+           'load_results']
 
 # %% ../nbs/04_evaluation.ipynb #d70851ed
 def _boxes(boxes, what:str='box')->np.ndarray:
@@ -257,15 +257,6 @@ def get_method(name:str)->Method:
     return METHODS[name]
 
 # %% ../nbs/04_evaluation.ipynb #ce3ed250
-def candidate_boxes(cam:np.ndarray, # float H×W heatmap in [0, 1], or the layer-resolution cells with `size`
-                    params:Params, # stages 2–3 constants
-                    image:np.ndarray|None=None, # the photo (only read when params.features == 'image')
-                    size:tuple|None=None, # (H, W): `cam` is an h×w map of cells, upsampled here (`gradcam.upsample_cam`)
-                   )->list: # ranked [x1, y1, x2, y2] boxes
-    "The boxes of `find_candidates`, as plain floats (what a worker sends back)."
-    if size is not None: cam = gradcam.upsample_cam(cam, size)
-    return [[float(v) for v in c.box] for c in find_candidates(cam, params, image=image)]
-
 class Upsampled:
     "A layer-resolution CAM that becomes the H×W map (`gradcam.upsample_cam`) when read as an array (`np.asarray`): a `Prediction.heatmap` made only when it is scored."
     def __init__(self, cells:np.ndarray, size:tuple): self.cells, self.size = cells, tuple(size)

@@ -252,3 +252,19 @@ def test_several_empty_clusters_relocate_like_scikit_learn(k):
     km = KMeans(k, init=init[0], n_init=1, max_iter=300, tol=1e-4).fit(X)
     assert (G.labels(c[0]).ravel() == km.labels_).all() and n[0] == km.n_iter_
     assert inertia[0] == pytest.approx(km.inertia_, rel=1e-9)
+
+
+def test_same_clustering_on_the_crop_is_the_whole_images():
+    "best_run's comparison of two labellings on the active pixels' crop (plus one pixel outside it) answers as on every pixel."
+    from refexp_explain.clusters import _same_clustering
+    st = run_stages(TWO)
+    G = GridKMeans(st.colours, st.mask, *xy_scale(st.mask.shape))
+    assert G.hc * G.wc < st.mask.size  # the crop leaves pixels out
+    c, _, _ = G.fit(G.random_init(st.k, 6, 0))
+    labs = [G.labels(x) for x in c] + [G.labels(c[0][::-1])]  # the last: run 0's clustering, renumbered
+    for a in labs:
+        for b in labs:
+            assert _same_clustering(a, b, st.k, G) == _same_clustering(a, b, st.k)
+    assert _same_clustering(labs[0], labs[-1], st.k, G)
+    moved = labs[0].copy(); moved[0, 0] = (moved[0, 0] + 1) % st.k  # a change outside the crop only
+    assert _same_clustering(moved, labs[0], st.k, G) == _same_clustering(moved, labs[0], st.k)

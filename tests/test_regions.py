@@ -101,3 +101,19 @@ def test_compiled_warm_mask_compares_like_numpy():
         H[0, :3, 0] = np.float32(t); H[1, :3, 1] = np.nextafter(np.float32(t), np.float32(1))  # at and just above the float32 threshold
         assert np.array_equal(warm_mask(H, t), (H[..., 0] > t) | (H[..., 1] > t))
     assert np.array_equal(warm_mask(H.astype(np.float64), 0.5), (H[..., 0] > 0.5) | (H[..., 1] > 0.5))
+
+
+def test_components_on_the_bounding_box_are_the_whole_images():
+    "Labels (their numbering too) and stats equal OpenCV's on the whole mask, for blobs at odd and even offsets, both connectivities."
+    import cv2
+    from refexp_explain.regions import components
+    rng = np.random.default_rng(3)
+    for i in range(40):
+        m = np.zeros((97, 131), bool)
+        y, x = rng.integers(0, 60, 2); m[y:y + 30, x:x + 60] = rng.random((30, 60)) < 0.45  # many small touching parts
+        for conn in (4, 8):
+            _, ref_l, ref_s, _ = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=conn, ltype=cv2.CV_32S)
+            l, s = components(m, conn)
+            assert np.array_equal(l, ref_l) and np.array_equal(s, ref_s[1:])
+    l, s = components(np.zeros((8, 9), bool))
+    assert not l.any() and l.dtype == np.int32 and s.shape == (0, 5)
