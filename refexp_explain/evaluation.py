@@ -486,20 +486,25 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
         if 'parallel' in m.needs: ctx_run['parallel'] = batches
         queue = []  # (image id, samples, predictions, seconds per sample in the method) awaiting their workers' answers
 
+        def score_one(iid, s, p, dt, answers)->dict|None:
+            "Append the record of one sample, waiting for its worker's answer if it has one; that record, or None without a worker."
+            pending = isinstance(p.boxes, _Pending)
+            if pending:
+                while not hasattr(p.boxes, 'value'): next(answers)  # (they arrive in the order queued)
+                p = Prediction(p.boxes.value, p.heatmap)
+            records.append(dict(image=iid, target=s.target.id, sample=s.id, expression=s.expression, difficulty=s.difficulty,
+                                box=[float(v) for v in s.target.box], **score_prediction(p, s, k, threshold), seconds=dt))
+            return records[-1] if pending else None
+
         def score_queue():
             t, n, answers, waited = time.perf_counter(), len(batches), batches.results(), []
             with _torch_threads(None if local else 1):  # while workers run, this process's scoring (upsampling for the pointing game) takes one core, not all
-              for iid, samples, preds, dt in queue:
-                for s, p in zip(samples, preds):
-                    pending = isinstance(p.boxes, _Pending)
-                    if pending:
-                        while not hasattr(p.boxes, 'value'): next(answers)  # (they arrive in the order queued)
-                        p = Prediction(p.boxes.value, p.heatmap)
-                    records.append(dict(image=iid, target=s.target.id, sample=s.id, expression=s.expression, difficulty=s.difficulty,
-                                        box=[float(v) for v in s.target.box], **score_prediction(p, s, k, threshold), seconds=dt))
-                    if pending: waited.append(records[-1])
-                bar.update(len(samples))
-              for _ in answers: pass
+                for iid, samples, preds, dt in queue:
+                    for s, p in zip(samples, preds):
+                        r = score_one(iid, s, p, dt, answers)
+                        if r is not None: waited.append(r)
+                    bar.update(len(samples))
+                for _ in answers: pass
             share = (time.perf_counter() - t) / max(n, 1)  # the queue's run, shared by its tasks
             for r in waited: r['seconds'] += share
             queue.clear()
