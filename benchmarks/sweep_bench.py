@@ -19,6 +19,7 @@ def main(argv=None):
     ap.add_argument('--grid', default='shared', choices=('shared', 'kmeans'),
                     help="'shared': T_h × w_r × min_area (settings share K-means through the label memo); "
                          "'kmeans': T_h × T_m × kernel (most settings need their own K-means)")
+    ap.add_argument('--threads', type=int, default=min(os.cpu_count() or 1, 4), help="the dataset panel's threads (default: the explorer's, the CPU count, at most 4)")
     ap.add_argument('--skip', default='', help="comma-separated parts to skip: one, grid, explorer")
     a = ap.parse_args(argv)
     import numpy as np
@@ -73,11 +74,12 @@ def run_explorer(a, ds, hm, np):
         t = time.perf_counter(); v = sample_view(hm.cam(s.id), s, p); render_sample(v, img); upd.append(time.perf_counter() - t)
     print(f"explorer, one sample's update (30 samples, image decoded beforehand): median {1000 * statistics.median(upd):.0f} ms, "
           f"max {1000 * max(upd):.0f} ms  [target ≤ 1 s]")
-    memo = LabelMemo(1e9)
-    for what, p in (('new K-means (first view)', Params()), ('T_h moved (K-means shared where K is unchanged)', Params(t_h=0.85)),
-                    ('w_r moved (K-means shared)', Params(t_h=0.85, w_r=0.5, w_g=0.5))):
-        t = time.perf_counter(); tb = dataset_table(samples, hm, p, n_jobs=1, memo=memo); outcome_bars(tb); dt = time.perf_counter() - t
-        print(f"explorer, dataset panel ({len(samples)} expressions, in its thread), {what}: {dt:.2f} s  [target ≤ 5 s]", flush=True)
+    for threads in sorted({1, a.threads}):  # the explorer's default: the CPU count, at most 4
+        memo = LabelMemo(1e9)
+        for what, p in (('new K-means (first view)', Params()), ('T_h moved (K-means shared where K is unchanged)', Params(t_h=0.85)),
+                        ('w_r moved (K-means shared)', Params(t_h=0.85, w_r=0.5, w_g=0.5))):
+            t = time.perf_counter(); tb = dataset_table(samples, hm, p, n_jobs=1, memo=memo, threads=threads); outcome_bars(tb); dt = time.perf_counter() - t
+            print(f"explorer, dataset panel ({len(samples)} expressions, {threads} thread{'s' * (threads > 1)}), {what}: {dt:.2f} s  [target ≤ 5 s]", flush=True)
     t = time.perf_counter(); tb = dataset_table(samples, hm, Params(t_m=0.45), n_jobs=a.n_jobs); dt = time.perf_counter() - t
     print(f"explorer, dataset panel with n_jobs={a.n_jobs}, new K-means: {dt:.2f} s", flush=True)
 

@@ -77,7 +77,7 @@ def kmeans_literal(W:np.ndarray, # H×W×5 feature image
     return km.labels_.reshape(W.shape[:2]).astype(np.int32)
 
 # %% ../nbs/03_clusters.ipynb #96823d3d
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sqnorms(c):
     "Squared norm of each centre, and the index of the smallest (first of equals): the zero point's centre."
     K, D = c.shape
@@ -91,13 +91,13 @@ def _sqnorms(c):
         if cn[j] < cn[k0]: k0 = j
     return cn, k0
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _pixel(x, rr, cc, C, x0, y0, sx, sy):
     "The feature vector of pixel (rr, cc) of the padded crop, into x."
     x[0] = (cc + x0) * sx; x[1] = (rr + y0) * sy
     for q in range(3): x[2 + q] = C[rr, cc, q]
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _nearest(x, c, cn, cand, nc):
     "Nearest of the candidate centres cand[:nc] (ascending) by |c|² − 2 x·c, the first of equals."
     kb, bd = cand[0], np.inf
@@ -107,14 +107,14 @@ def _nearest(x, c, cn, cand, nc):
         if d < bd: bd, kb = d, z
     return kb
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _d2(x, c):
     d = 0.0
     for q in range(x.shape[0]):
         t = x[q] - c[q]; d += t * t
     return d
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _leaf_stats(C, A, # padded crop: H×W×3 float32 colours, bool mask (sides multiples of 4)
                 qidx, # (H/4)×(W/4): each 4×4 block's index in quadtree order
                 x0, y0, sx, sy, # the crop's offset in the image, the position scales
@@ -139,7 +139,7 @@ def _leaf_stats(C, A, # padded crop: H×W×3 float32 colours, bool mask (sides m
                         if v > hi[q, d]: hi[q, d] = v
     return n, S, Q, lo, hi, s1, ss
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _pair_terms(c, cn):
     "Per ordered pair (k, j) of centres: g = c_j − c_k, |g|, |c_k|² − |c_j|², and whether c_j = c_k (the box test's parts that do not depend on the box)."
     K, D = c.shape
@@ -153,7 +153,7 @@ def _pair_terms(c, cn):
             cst[k, j], dup[k, j] = cn[k] - cn[j], same
     return G, Ga, cst, dup
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _filter_pass(c, # K×5 centres
                  n, S, Q, mid, half, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, # the grid (`GridKMeans._grid`)
                  W, Sm, # out: K weights, K×5 feature sums (the zero point included)
@@ -230,7 +230,7 @@ def _filter_pass(c, # K×5 centres
     W[k0] += n0
     return inertia + n0 * cn[k0], k0
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _farthest(c, # K×5 centres
               m, # how many points
               n, mid, half, off, r4, c4, A, C, x0, y0, sx, sy, # the grid's blocks and pixels
@@ -298,7 +298,7 @@ def _farthest(c, # K×5 centres
         dist[ib] = -1.0
     return D_, X, L
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _relocate_empty(c, W, Sm, n, mid, half, off, r4, c4, A, C, x0, y0, sx, sy, n0):
     "scikit-learn's rule for empty clusters (in place on W, Sm): each takes one of the points farthest from their centres."
     K = c.shape[0]
@@ -318,7 +318,7 @@ def _relocate_empty(c, W, Sm, n, mid, half, off, r4, c4, A, C, x0, y0, sx, sy, n
             for q in range(c.shape[1]): Sm[k, q] -= X[pi, q]; Sm[e, q] = X[pi, q]
             W[k] -= 1; W[e] = 1; pi += 1
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _match(a, b, atol, match):
     "Are the rows of a the rows of b in some order (to atol per coordinate)? If so, a[i] = b[match[i]]."
     K = a.shape[0]
@@ -334,7 +334,7 @@ def _match(a, b, atol, match):
         if match[i] < 0: return False
     return True
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _lloyd_runs(init, # R×K×5 initial centres
                 max_iter, tol_abs, # scikit-learn's stopping rule (tol_abs: the absolute tolerance)
                 atol, # centres closer than this (per coordinate) are the same state
@@ -401,11 +401,12 @@ def uniform_choice(rs:np.random.RandomState, # advanced exactly as by the call b
                    k:int, # sample size (without replacement)
                   )->np.ndarray: # k distinct indices in [0, n)
     "`rs.choice(n, k, replace=False, p=np.ones(n)/n)` (scikit-learn's random init with unit weights), bit for bit, without an O(n) sum per call."
-    if n not in _CDF:
+    cdf = _CDF.get(n)  # (one lookup: another thread may clear the dict meanwhile)
+    if cdf is None:
         if len(_CDF) >= 4: _CDF.clear()
         cdf = np.cumsum(np.ones(n) / n); cdf /= cdf[-1]; _CDF[n] = cdf
     state = rs.get_state()
-    new = _CDF[n].searchsorted(rs.rand(k), side='right')  # NumPy's first round of the draw
+    new = cdf.searchsorted(rs.rand(k), side='right')  # NumPy's first round of the draw
     if len(np.unique(new)) == k: return new
     rs.set_state(state)  # a repeat: NumPy draws again with the found ones removed; let it
     return rs.choice(n, size=k, replace=False, p=np.ones(n) / n)
@@ -628,13 +629,13 @@ def activation_map(H:np.ndarray, # H×W×3 colour-mapped heatmap
     "w_r·r + w_g·g per pixel."
     return params.w_r * H[..., 0] + params.w_g * H[..., 1]
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _find(parent, i):
     while parent[i] != i:
         parent[i] = parent[parent[i]]; i = parent[i]
     return i
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _label_parts(labels, # int32 h×w cluster labels
                  skip, # a label whose pixels belong to no part (the background), or -1
                  conn8, # 8-connectivity (else 4)

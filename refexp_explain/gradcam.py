@@ -27,7 +27,7 @@ __all__ = ['COLORMAPS', 'ASSETS', 'COLOURS', 'LOCATIONS', 'EMPHASIS', 'PLACE_WOR
            'HeatmapCache', 'heatmap_cells', 'heatmaps', 'heatmap']
 
 # %% ../nbs/01_gradcam.ipynb #9de6282a
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _jet_lines(v): # H×W float32
     "gradcam_jet's clipped lines in one pass (the same float32 operations as the NumPy expression, so the same bits)."
     h, w = v.shape

@@ -173,7 +173,7 @@ def heatmap_colours(cam:np.ndarray, # H×W heatmap in [0, 1]
     from refexp_explain.gradcam import colormap
     return colormap(check_cam(cam), params.colormap)
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _warm(H, t): # H×W×3 float32, float32 threshold
     h, w = H.shape[:2]
     out = np.empty((h, w), np.bool_)

@@ -4,7 +4,8 @@
 
 # %% ../nbs/05_sweep.ipynb #72766b87
 from __future__ import annotations
-import html, io, itertools, math, threading, time
+import html, io, itertools, math, os, threading, time
+from concurrent.futures import ThreadPoolExecutor
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -227,7 +228,7 @@ def _score_image(samples:list, cells:list, settings:list, k:int, threshold:float
     return out
 
 def _records(samples:list, heatmaps:Heatmaps, settings:list, k:int, threshold:float, n_jobs, progress:bool,
-             stale:Callable|None=None, memo:LabelMemo|None=None)->list|None:
+             stale:Callable|None=None, memo:LabelMemo|None=None, threads:int=1)->list|None:
     "Records of every (setting, sample), sorted by setting then sample; None if `stale()` turned true meanwhile."
     missing = [s.id for s in samples if s.id not in heatmaps]
     if missing: raise ValueError(f"no heatmap for {len(missing)} samples (e.g. {missing[0]!r}): run cache_heatmaps on these images first")
@@ -235,10 +236,16 @@ def _records(samples:list, heatmaps:Heatmaps, settings:list, k:int, threshold:fl
     order = {s.id: i for i, s in enumerate(samples)}
     jobs = (delayed(_score_image)(g, [heatmaps.cells[s.id] for s in g], settings, k, threshold) for g in groups)
     recs = []
-    if n_jobs in (None, 1) and (stale is not None or memo is not None):  # in this thread: stale checks between images, a lasting memo
-        for g in groups:
+    if n_jobs in (None, 1) and (stale is not None or memo is not None):  # in this process: stale checks between images, a lasting memo
+        def one(g):
             if stale is not None and stale(): return None
-            recs += _score_image(g, [heatmaps.cells[s.id] for s in g], settings, k, threshold, memo)
+            return _score_image(g, [heatmaps.cells[s.id] for s in g], settings, k, threshold, memo)
+        if threads > 1:  # the compiled kernels release the GIL, so threads share the work and the memo
+            with ThreadPoolExecutor(threads) as ex: parts = list(ex.map(one, sorted(groups, key=len, reverse=True)))  # (the longest first)
+        else: parts = (one(g) for g in groups)
+        for part in parts:
+            if part is None: return None
+            recs += part
     else:
         out = Parallel(n_jobs=n_jobs, return_as='generator')(jobs)
         for part in tqdm(out, total=len(groups), desc='sweep', unit='image', disable=not progress, leave=False):
@@ -559,10 +566,11 @@ def dataset_table(samples:list, # the samples to score
                   k:int=3, threshold:float=0.0, # the scoring rule
                   n_jobs:int|None=None, # joblib workers (1: in this thread)
                   stale:Callable|None=None, # stop early, returning None, when stale() is true
-                  memo:LabelMemo|None=None, # K-means labels kept between calls (in this thread only, n_jobs=1)
+                  memo:LabelMemo|None=None, # K-means labels kept between calls (in this process only, n_jobs=1)
+                  threads:int=1, # with n_jobs=1 and a memo or stale: threads of this process that share the images (and the memo)
                  )->pd.DataFrame|None: # one row per difficulty
     "The outcome table of one setting over the samples: counts of 1st/2nd/3rd/none, hit@1, hit@k, mean S, candidates."
-    recs = _records(samples, heatmaps, [params], k, threshold, n_jobs, False, stale, memo)
+    recs = _records(samples, heatmaps, [params], k, threshold, n_jobs, False, stale, memo, threads)
     if recs is None: return None
     return pd.DataFrame(summary_rows(recs, k)).set_index('difficulty')
 
@@ -610,7 +618,8 @@ class Explorer(widgets.VBox):
                  samples:list, # the samples the explorer covers
                  params:Params|None=None, # the starting setting
                  k:int=3, threshold:float=0.0, # the scoring rule
-                 n_jobs:int|None=None, # joblib workers for the dataset panel (1: in its thread)
+                 n_jobs:int|None=None, # joblib workers (processes) for the dataset panel (None or 1: in this process, over `threads`)
+                 threads:int|None=None, # threads of the dataset panel in this process, sharing the K-means memo (None: the CPU count, at most 4)
                  panel_width:int=300, # width of each sample panel in pixels
                  sample_delay:float=0.05, dataset_delay:float=0.3, # debounce delays in seconds
                  memo_bytes:float=512e6, # memory for K-means labels kept between updates (`LabelMemo`)
@@ -619,6 +628,7 @@ class Explorer(widgets.VBox):
         self.memo = LabelMemo(memo_bytes)
         if not self.samples: raise ValueError("explore: no samples to show")
         self.k, self.threshold, self.n_jobs, self.panel_width = k, threshold, n_jobs, panel_width
+        self.threads = min(os.cpu_count() or 1, 4) if threads is None else int(threads)
         self._params = Params() if params is None else params
         self._images = OrderedDict()
         self._syncing = False
@@ -731,7 +741,7 @@ class Explorer(widgets.VBox):
 
     def _compute_dataset(self, params, stale):
         t0 = time.perf_counter()
-        table = dataset_table(self.samples, self.heatmaps, params, self.k, self.threshold, self.n_jobs, stale, self.memo)
+        table = dataset_table(self.samples, self.heatmaps, params, self.k, self.threshold, self.n_jobs, stale, self.memo, self.threads)
         if table is None: return None
         return table, outcome_bars(table, self.k), time.perf_counter() - t0
 
@@ -764,7 +774,7 @@ def explore(dataset, # a Dataset or the path of a dataset folder
             n_jobs:int|None=None, # joblib workers, for the heatmaps and the dataset panel
             k:int=3, threshold:float=0.0, # the scoring rule
             progress:bool=True, # progress bar while the heatmaps are read
-            **kw, # more Explorer options (panel_width, sample_delay, dataset_delay, memo_bytes)
+            **kw, # more Explorer options (threads, panel_width, sample_delay, dataset_delay, memo_bytes)
            )->Explorer:
     "The explorer widget over a dataset (display it in a notebook): sliders, one sample's stages, the dataset's outcomes."
     ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset)

@@ -137,6 +137,23 @@ def test_label_memo_gives_find_candidates(cached):
     small.put('a', np.zeros((20, 20), np.int32)); small.put('b', np.ones((20, 20), np.int32)); small.put('c', np.ones((20, 20), np.int32))
     assert len(small) == 2 and small.get('a') is None and small.get('c').dtype == np.uint8
 
+
+def test_dataset_table_over_threads_is_the_one_threads(cached):
+    "The dataset panel's threads (compiled kernels without the GIL, one shared memo) give the one-thread table; a stale request stops them."
+    ds, images, hm = cached
+    samples = select_samples(ds, images)
+    one = dataset_table(samples, hm, Params(kernel=7), memo=LabelMemo(), threads=1)
+    memo = LabelMemo()
+    two = dataset_table(samples, hm, Params(kernel=7), memo=memo, threads=2)
+    assert two.equals(one) and memo.misses == len(samples)  # every sample's K-means once, from two threads
+    assert dataset_table(samples, hm, Params(kernel=7, w_r=0.4, w_g=0.6), memo=memo, threads=2).equals(
+        dataset_table(samples, hm, Params(kernel=7, w_r=0.4, w_g=0.6), memo=LabelMemo(), threads=1))
+    assert memo.hits >= len(samples)  # the weights do not change K-means: all shared
+    calls = []
+    def stale(): calls.append(1); return len(calls) > 2
+    assert dataset_table(samples, hm, Params(kernel=9), memo=LabelMemo(), threads=2, stale=stale) is None
+
+
 # --- the explorer's update logic
 
 def test_odd_kernel_and_tied_weights():
