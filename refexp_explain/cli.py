@@ -147,7 +147,8 @@ def build_parser()->argparse.ArgumentParser:
     e.add_argument('--no-cache', action='store_true', help='do not read or write the heatmap cache ($REFEXP_CACHE)')
     e.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     e.add_argument('--quiet', action='store_true', help='no progress bar')
-    e.add_argument('--jobs', type=int, default=1, metavar='N', help='worker processes for the clustering (default 1; -1: all cores)')
+    e.add_argument('--jobs', type=int, default=min(os.cpu_count() or 1, 4), metavar='N',
+                   help='worker processes for the clustering (default: the CPU count, at most 4; 1: none, all in this process; -1: all cores)')
     e.set_defaults(func=cmd_evaluate)
     l = sub.add_parser('locate', help='find the regions an expression describes in one image',
                        description='Print the ranked candidate boxes of EXPRESSION on IMAGE as JSON and write a figure (boxes, heatmap, clusters).',
