@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from .data import load_image
+from .gradcam import torch_threads
 
 # %% auto #0
 __all__ = ['PAD', 'START', 'END', 'UNK', 'SPECIALS', 'ENCODER', 'MEAN_RGB', 'STDDEV_RGB', 'ASSETS', 'tokenize', 'Vocab',
@@ -449,10 +450,8 @@ def train_captioner(captions, # COCO-format captions JSON (training)
                     **config, # CaptionerConfig fields (input_size, embed_dim, hidden_dim, …)
                    )->dict: # history: list of per-epoch dicts, timings, paths
     "Train a captioner head on COCO-format captions; resumable; the best model (by validation loss) is kept."
-    t_start, threads = time.perf_counter(), torch.get_num_threads()
-    if num_threads: torch.set_num_threads(num_threads)
-    try: return _fit(**{k: v for k, v in locals().items() if k not in ('threads', 'num_threads')})
-    finally: torch.set_num_threads(threads)
+    t_start = time.perf_counter()
+    with torch_threads(num_threads): return _fit(**{k: v for k, v in locals().items() if k != 'num_threads'})
 
 def _fit(captions, out_dir, image_root, val_captions, val_fraction, epochs, batch_size, lr, weight_decay, min_count, seed,
            resume, device, progress, time_limit, cache_features, config, t_start):

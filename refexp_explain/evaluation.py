@@ -8,7 +8,6 @@ import json, math, platform, sys, time, zlib
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from contextlib import contextmanager
 from typing import Callable, Sequence
 
 import numpy as np
@@ -22,7 +21,6 @@ from .regions import Params
 from joblib import Parallel, delayed, effective_n_jobs
 from .clusters import find_candidates, candidate_boxes
 from . import gradcam
-import torch
 
 # %% auto #0
 __all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'QUEUED', 'SUMMARY_COLUMNS', 'iou', 'diou', 'ordinal',
@@ -438,13 +436,6 @@ class _Batches:
 
 QUEUED = 1024  # tasks queued for workers before they run (see `evaluate`)
 
-@contextmanager
-def _torch_threads(n:int|None):
-    "PyTorch's intra-op threads set to n inside the block (None: unchanged)."
-    if n is None: yield; return
-    old = torch.get_num_threads(); torch.set_num_threads(n)
-    try: yield
-    finally: torch.set_num_threads(old)
 
 def evaluate(dataset, # a Dataset, or the path of a dataset folder
              method:str='gradcam', # a name in METHODS
@@ -474,11 +465,10 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
     for s in ds:
         if s.image.id in by_image: by_image[s.image.id].append(s)
     records, t_start = [], time.perf_counter()
-    workers = 1 if n_jobs is None else n_jobs  # (joblib.parallel_config may set more; the batch only needs to be long enough)
     local = effective_n_jobs(n_jobs) == 1
     # tasks queued before the workers run them: in this process, a few images' full-size maps; over workers, whose tasks hold only
     # the cells, long queues (each run of the queue ends with its slowest task while the other workers wait)
-    batch = 8 * max(abs(workers), 2) if local else QUEUED
+    batch = 16 if local else QUEUED
     try: par = Parallel(n_jobs=n_jobs, return_as='generator')  # answers as they arrive: this process scores them meanwhile
     except ValueError: par = Parallel(n_jobs=n_jobs)  # (a backend without generators, e.g. multiprocessing or Dask: all at once)
     with tqdm(total=sum(map(len, by_image.values())), desc=method, unit='expr', disable=not progress, leave=False) as bar, par:
@@ -498,7 +488,7 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
 
         def score_queue():
             t, n, answers, waited = time.perf_counter(), len(batches), batches.results(), []
-            with _torch_threads(None if local else 1):  # while workers run, this process's scoring (upsampling for the pointing game) takes one core, not all
+            with gradcam.torch_threads(None if local else 1):  # while workers run, this process's scoring (upsampling for the pointing game) takes one core, not all
                 for iid, samples, preds, dt in queue:
                     for s, p in zip(samples, preds):
                         r = score_one(iid, s, p, dt, answers)

@@ -5,6 +5,7 @@
 # %% ../nbs/01_gradcam.ipynb #25a1b49b
 from __future__ import annotations
 import hashlib, json, os, re, threading, unicodedata
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -21,8 +22,8 @@ from .data import load_image
 # %% auto #0
 __all__ = ['COLORMAPS', 'ASSETS', 'COLOURS', 'LOCATIONS', 'EMPHASIS', 'PLACE_WORDS', 'STOP', 'RELATIONS', 'ATTRIBUTE_MARKERS',
            'ING_NOT_VERBS', 'ED_NOT_VERBS', 'READER_VERSION', 'LIGHT_NOUNS', 'DETERMINERS', 'gradcam_jet', 'opencv_jet',
-           'mpl_jet', 'colormap', 'threshold_intervals', 'gradcam_cells', 'upsample_cam', 'grad_cam', 'Scorer',
-           'imagenet_classes', 'concept_groups', 'words', 'Parsed', 'parse', 'colour_membership', 'cell_mask',
+           'mpl_jet', 'colormap', 'threshold_intervals', 'gradcam_cells', 'upsample_cam', 'torch_threads', 'grad_cam',
+           'Scorer', 'imagenet_classes', 'concept_groups', 'words', 'Parsed', 'parse', 'colour_membership', 'cell_mask',
            'location_mask', 'mask_term', 'preprocess', 'Design', 'ConceptScorer', 'default_scorer', 'image_digest',
            'HeatmapCache', 'heatmap_cells', 'heatmaps', 'heatmap']
 
@@ -119,6 +120,15 @@ def upsample_cam(cells:torch.Tensor|np.ndarray, # h×w (or B×h×w) CAM at the l
     out = torch.where(ok, (up - lo) / torch.where(ok, rng, torch.ones_like(rng)), torch.zeros_like(up))
     out = out.numpy().astype(np.float32)
     return out[0] if single else out
+
+@contextmanager
+def torch_threads(n:int|None, # PyTorch's intra-op threads inside the block (None or 0: unchanged)
+                 ):
+    "Run a block on n PyTorch threads, restoring the count after (training on a set number of cores; scoring beside worker processes)."
+    if not n: yield; return
+    old = torch.get_num_threads(); torch.set_num_threads(n)
+    try: yield
+    finally: torch.set_num_threads(old)
 
 def grad_cam(A:torch.Tensor, # B×C×h×w feature maps of the explained layer
              score_fn:Callable, # maps a B×C×h×w tensor to B differentiable scores

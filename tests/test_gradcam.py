@@ -187,3 +187,15 @@ def test_reader_light_heads_and_hyphens():
     assert p.noun == 'container' and p.head[-2:] == ('see-through', 'container')
     assert words("Dark-haired girl's t-shirt") == ['dark-haired', "girl's", 't-shirt'] and words("a - b") == ['a', 'b']
     assert ConceptScorer().version.startswith(f"{READER_VERSION}.")
+
+
+def test_torch_threads_sets_and_restores():
+    import torch
+    from refexp_explain.gradcam import torch_threads
+    before = torch.get_num_threads()
+    with torch_threads(1): assert torch.get_num_threads() == 1
+    assert torch.get_num_threads() == before
+    with torch_threads(None): assert torch.get_num_threads() == before
+    with pytest.raises(RuntimeError):
+        with torch_threads(1): raise RuntimeError('inside')
+    assert torch.get_num_threads() == before
