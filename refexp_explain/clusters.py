@@ -140,6 +140,55 @@ def _leaf_stats(C, A, # padded crop: H×W×3 float32 colours, bool mask (sides m
     return n, S, Q, lo, hi, s1, ss
 
 @njit(cache=True, nogil=True)
+def _quadtree_index(ni, nj, # top blocks per column / row of the padded crop
+                    levels, # block levels (the top block's side is 4^levels pixels)
+                   ):
+    "The 4×4 blocks in quadtree order: each one's first row and column, and each one's index ((rows/4)×(cols/4), image order)."
+    top = 1 << (2 * levels)
+    n4 = (ni * top // 4) * (nj * top // 4)
+    r4, c4 = np.empty(n4, np.int64), np.empty(n4, np.int64)
+    qidx = np.empty((ni * top // 4, nj * top // 4), np.int64)
+    for i in range(n4):
+        p, r, c = i * 16, 0, 0
+        for lev in range(levels):  # finest first: bits (4·lev) .. (4·lev+3) of p hold the (row, col) offsets within a block
+            s = 1 << (2 * lev)  # 1, 4, 16
+            c += ((p >> (4 * lev)) & 3) * s; r += ((p >> (4 * lev + 2)) & 3) * s
+        q = p >> (4 * levels)  # the top block
+        r += (q // nj) * top; c += (q % nj) * top
+        r4[i], c4[i] = r, c; qidx[r // 4, c // 4] = i
+    return r4, c4, qidx
+
+@njit(cache=True, nogil=True)
+def _block_boxes(lo4, hi4, # per 4×4 block (quadtree order): min / max of each feature (empty blocks: +inf / −inf)
+                 n, # active pixels per block, all levels, coarsest first
+                 levels, # block levels
+                ):
+    "Every block's feature box, all levels coarsest first: (lo, hi) — a parent's box spans its 16 children's — and (middle, half-size), 0 for empty blocks."
+    nb, D = lo4.shape
+    sizes = np.empty(levels, np.int64)  # blocks per level, coarsest first
+    for lev in range(levels): sizes[lev] = nb // (1 << (4 * (levels - 1 - lev)))
+    tot = sizes.sum()
+    lo, hi = np.empty((tot, D)), np.empty((tot, D))
+    start = tot - nb
+    lo[start:], hi[start:] = lo4, hi4
+    for lev in range(levels - 2, -1, -1):  # a level from the one below it
+        child = start; start -= sizes[lev]
+        for b in range(sizes[lev]):
+            for q in range(D):
+                a, z = np.inf, -np.inf
+                for t in range(16):
+                    v = lo[child + 16 * b + t, q]
+                    if v < a: a = v
+                    v = hi[child + 16 * b + t, q]
+                    if v > z: z = v
+                lo[start + b, q], hi[start + b, q] = a, z
+    mid, half = np.zeros((tot, D)), np.zeros((tot, D))
+    for b in range(tot):
+        if n[b] > 0:
+            for q in range(D): mid[b, q] = 0.5 * (lo[b, q] + hi[b, q]); half[b, q] = 0.5 * (hi[b, q] - lo[b, q])
+    return lo, hi, mid, half
+
+@njit(cache=True, nogil=True)
 def _pair_terms(c, cn):
     "Per ordered pair (k, j) of centres: g = c_j − c_k, |g|, |c_k|² − |c_j|², and whether c_j = c_k (the box test's parts that do not depend on the box)."
     K, D = c.shape
@@ -385,15 +434,6 @@ def _lloyd_runs(init, # R×K×5 initial centres
 _ONES16, _SUM16x5 = np.ones(16), np.tile(np.eye(5), (16, 1))  # sums over a block's 16 children by matmul
 _LEVELS = 3  # block levels: 64×64, 16×16, 4×4 (each level splits a block into 4×4 children)
 
-def _pixel_rc(p:np.ndarray, nj:int)->tuple:
-    "Row, column of pixels given by their index in the quadtree order (see `GridKMeans`)."
-    r = np.zeros_like(p); c = np.zeros_like(p)
-    for lev in range(_LEVELS):  # finest first: bits (4·lev) .. (4·lev+3) hold (row, col) offsets within a block
-        s = 1 << (2 * lev)  # 1, 4, 16
-        c += ((p >> (4 * lev)) & 3) * s; r += ((p >> (4 * lev + 2)) & 3) * s
-    q = p >> (4 * _LEVELS)
-    return r + (q // nj) * (1 << (2 * _LEVELS)), c + (q % nj) * (1 << (2 * _LEVELS))
-
 _CDF = {}  # n → the cumulative sum `RandomState.choice` makes of p = 1/n (8 bytes a pixel; kept for at most 4 image sizes)
 
 def uniform_choice(rs:np.random.RandomState, # advanced exactly as by the call below
@@ -431,21 +471,18 @@ class GridKMeans:
         self.A = np.zeros((hp, wp), bool); self.A[:hc, :wc] = mask[y0:y1, x0:x1]
         self.N, self.n0 = h * w, int(h * w - mask.sum())  # all pixels; inactive ones = the zero point's weight
         # the 4×4 blocks in quadtree order: (I, J, i1, j1, ..., i_{L-1}, j_{L-1}) — a block's 16 children are consecutive
-        n4 = (hp // 4) * (wp // 4)
-        self.r4, self.c4 = (a.astype(np.int64) for a in _pixel_rc(np.arange(n4) * 16, self.nj))  # first row / column of each 4×4 block
-        qidx = np.empty((hp // 4, wp // 4), np.int64); qidx[self.r4 // 4, self.c4 // 4] = np.arange(n4)
-        n, S, Q, lo, hi, self.s1, self.ss = _leaf_stats(self.C, self.A, qidx, float(x0), float(y0), self.sx, self.sy)
-        self.levels = []
-        for lev in range(_LEVELS):  # finest (4×4) first
-            if lev:  # a parent's count and sums add its 16 children's, its box spans theirs (empty children: +inf / −inf)
-                n, Q, S = n.reshape(-1, 16) @ _ONES16, Q.reshape(-1, 16) @ _ONES16, S.reshape(-1, 80) @ _SUM16x5  # (matmul: NumPy's sums over short axes are slow)
-                lo, hi = lo.reshape(-1, 16, 5).min(1), hi.reshape(-1, 16, 5).max(1)
-            self.levels.append(dict(n=n, S=S, Q=Q, lo=lo, hi=hi, size=4 << (2 * lev)))
-        self.levels = self.levels[::-1]  # coarsest first
-        cat = lambda key: np.ascontiguousarray(np.concatenate([L[key] for L in self.levels]), np.float64)
-        off = np.cumsum([0] + [len(L['n']) for L in self.levels]).astype(np.int64)
-        nn = cat('n'); lo, hi = (np.where(nn[:, None] > 0, cat(k), 0.0) for k in ('lo', 'hi'))  # (empty blocks: ±inf, never tested)
-        self._grid = (nn, cat('S'), cat('Q'), 0.5 * (lo + hi), 0.5 * (hi - lo), off, len(self.levels[0]['n']), self.r4, self.c4,
+        self.r4, self.c4, qidx = _quadtree_index(self.ni, self.nj, _LEVELS)  # first row / column of each 4×4 block; its index
+        n, S, Q, lo4, hi4, self.s1, self.ss = _leaf_stats(self.C, self.A, qidx, float(x0), float(y0), self.sx, self.sy)
+        sums = [(n, S, Q)]
+        for lev in range(1, _LEVELS):  # a parent's count and sums add its 16 children's (matmul: NumPy's sums over short axes are slow)
+            n, Q, S = n.reshape(-1, 16) @ _ONES16, Q.reshape(-1, 16) @ _ONES16, S.reshape(-1, 80) @ _SUM16x5
+            sums.append((n, S, Q))
+        nn, S, Q = (np.ascontiguousarray(np.concatenate([L[i] for L in sums[::-1]]), np.float64) for i in range(3))  # coarsest first
+        off = np.cumsum([0] + [len(L[0]) for L in sums[::-1]]).astype(np.int64)
+        lo, hi, mid, half = _block_boxes(lo4, hi4, nn, _LEVELS)  # (empty blocks: ±inf boxes, middle and half-size 0, never tested)
+        self.levels = [dict(n=nn[a:b], S=S[a:b], Q=Q[a:b], lo=lo[a:b], hi=hi[a:b], size=4 << (2 * (_LEVELS - 1 - i)))
+                       for i, (a, b) in enumerate(zip(off[:-1], off[1:]))]  # coarsest first (views)
+        self._grid = (nn, S, Q, mid, half, off, int(off[1]), self.r4, self.c4,
                       self.A, self.C, float(x0), float(y0), self.sx, self.sy, float(self.n0))  # what the kernels take
 
     @property

@@ -268,3 +268,17 @@ def test_same_clustering_on_the_crop_is_the_whole_images():
     assert _same_clustering(labs[0], labs[-1], st.k, G)
     moved = labs[0].copy(); moved[0, 0] = (moved[0, 0] + 1) % st.k  # a change outside the crop only
     assert _same_clustering(moved, labs[0], st.k, G) == _same_clustering(moved, labs[0], st.k)
+
+
+def test_quadtree_index_numbers_every_block_once_and_keeps_children_together():
+    "4×4 blocks in quadtree order: each block once, its index map inverts the order, and every 16 (256) consecutive blocks tile one 16×16 (64×64) square."
+    from refexp_explain.clusters import _quadtree_index
+    ni, nj = 2, 3
+    r4, c4, qidx = _quadtree_index(ni, nj, 3)
+    assert sorted(zip(r4.tolist(), c4.tolist())) == [(r, c) for r in range(0, 64 * ni, 4) for c in range(0, 64 * nj, 4)]
+    assert (qidx[r4 // 4, c4 // 4] == np.arange(len(r4))).all()
+    for group, side in ((16, 16), (256, 64)):
+        r, c = r4.reshape(-1, group), c4.reshape(-1, group)
+        assert (r.min(1) % side == 0).all() and (c.min(1) % side == 0).all()
+        assert (r.max(1) - r.min(1) == side - 4).all() and (c.max(1) - c.min(1) == side - 4).all()
+    assert (r4[:256].max() < 64) and (c4[256:512].min() == 64)  # top blocks in image order: row 0, then column 1
