@@ -566,16 +566,29 @@ def kmeans_exact(colours:np.ndarray, # H×W×3 feature colours
     c, inertia, _ = G.fit(init, params.max_iter, params.tol)
     return best_run(G, c, inertia)[1]
 
+@njit(cache=True, nogil=True)
+def _maps_into(a, b, # int label images of one shape
+               mapping, # int64 k, all −1: filled with the cluster of b each cluster of a is in
+              ):
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            u, v = a[i, j], b[i, j]
+            if mapping[u] < 0: mapping[u] = v
+            elif mapping[u] != v: return False
+    return True
+
 def _same_clustering(a:np.ndarray, b:np.ndarray, k:int,
                      G:GridKMeans|None=None, # the grid of both labellings: outside its crop every pixel has one label in each (the zero point's), so one pair stands for them
                     )->bool:
-    "scikit-learn's `_is_same_clustering`: every cluster of `a` lies within one cluster of `b` (a k×k contingency table, no sort)."
+    "scikit-learn's `_is_same_clustering`: every cluster of `a` lies within one cluster of `b` (its loop: the first pixel of a cluster fixes its image, stop at the first other)."
+    mapping = np.full(k, -1, np.int64)  # cluster of a → the cluster of b its pixels are in
     if G is not None and G.hc * G.wc < a.size:
         crop = np.s_[G.y0:G.y0 + G.hc, G.x0:G.x0 + G.wc]
         out = (0, 0) if G.y0 or G.x0 else ((G.h - 1, 0) if G.y0 + G.hc < G.h else (0, G.w - 1))  # a pixel outside the crop
-        a, b = np.append(a[crop], a[out]), np.append(b[crop], b[out])
-    t = np.bincount(a.ravel().astype(np.int64) * k + b.ravel(), minlength=k * k).reshape(k, k)
-    return bool(((t > 0).sum(1) <= 1).all())
+        if not _maps_into(a[crop], b[crop], mapping): return False
+        u, v = int(a[out]), int(b[out])
+        return bool(mapping[u] < 0 or mapping[u] == v)
+    return bool(_maps_into(np.atleast_2d(a), np.atleast_2d(b), mapping))
 
 def best_run(G:GridKMeans, # the grid the runs were fitted on
              centres:np.ndarray, # R×K×5 final centres
@@ -628,8 +641,8 @@ def background_of(labels:np.ndarray, # int H×W cluster labels
                   mask:np.ndarray, # bool H×W, the clustered pixels
                  )->int: # the background cluster's label, -1 if every pixel is clustered
     "The cluster that holds the inactive (zero-vector) pixels."
-    inactive = ~mask
-    return int(labels[inactive][0]) if inactive.any() else -1
+    i = int(np.argmin(mask))  # the first inactive pixel (argmin of a bool array: its first False)
+    return -1 if mask.flat[i] else int(labels.flat[i])
 
 class _PartMask:
     "The mask of one part, made on first use from the parts' label image of its heatmap (shared by its candidates; picklable)."

@@ -114,12 +114,26 @@ def upsample_cam(cells:torch.Tensor|np.ndarray, # h×w (or B×h×w) CAM at the l
     single = c.ndim == 2
     c = c[None] if single else c
     up = F.interpolate(c[:, None], size=tuple(int(v) for v in size), mode='bilinear', align_corners=False)[:, 0]
-    lo, hi = up.amin(dim=(1, 2), keepdim=True), up.amax(dim=(1, 2), keepdim=True)
-    rng = hi - lo
-    ok = rng > 1e-12 * hi.abs().clamp_min(1e-30)
-    out = torch.where(ok, (up - lo) / torch.where(ok, rng, torch.ones_like(rng)), torch.zeros_like(up))
-    out = out.numpy().astype(np.float32)
+    out = _minmax01(np.ascontiguousarray(up.numpy(), np.float32))
     return out[0] if single else out
+
+@njit(cache=True, nogil=True)
+def _minmax01(up): # B×H×W float32
+    "Each map min–max scaled to [0, 1] in float32, (v − min) / (max − min); all zeros where max − min ≤ 1e-5 · max(|max|, 1e-30) (no contrast: see the decisions above)."
+    out = np.zeros(up.shape, np.float32)
+    tiny, floor = np.float32(1e-5), np.float32(1e-30)
+    for b in range(up.shape[0]):
+        lo, hi = up[b, 0, 0], up[b, 0, 0]
+        for i in range(up.shape[1]):
+            for j in range(up.shape[2]):
+                v = up[b, i, j]
+                if v < lo: lo = v
+                if v > hi: hi = v
+        r = hi - lo
+        if not r > tiny * max(abs(hi), floor): continue  # no contrast (or NaN): all zeros
+        for i in range(up.shape[1]):
+            for j in range(up.shape[2]): out[b, i, j] = (up[b, i, j] - lo) / r
+    return out
 
 @contextmanager
 def torch_threads(n:int|None, # PyTorch's intra-op threads inside the block (None or 0: unchanged)

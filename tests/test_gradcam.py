@@ -214,3 +214,19 @@ def test_backbone_choice_names_the_scorer_and_its_package(ds):
     else:  # installed (the [backbones] extra): a different network with the same explained layer's shape
         A = s2.features([ds.image(next(iter(ds)).image.id)])
         assert A.shape == (1, 1280, 14, 14) and sum(p.numel() for p in s2.model.parameters()) != sum(p.numel() for p in s0.model.parameters())
+
+
+def test_upsample_minmax_is_the_tensor_expression_bit_for_bit():
+    "The compiled min–max gives the bits of PyTorch's (up − min) / (max − min), and zeros for a map without contrast (a constant 0.7 interpolates to 0.7 and 0.70000005)."
+    import torch.nn.functional as F
+    def reference(c, size):
+        up = F.interpolate(torch.as_tensor(c, dtype=torch.float32)[:, None], size=size, mode='bilinear', align_corners=False)[:, 0]
+        lo, hi = up.amin(dim=(1, 2), keepdim=True), up.amax(dim=(1, 2), keepdim=True)
+        ok = (hi - lo) > 1e-5 * hi.abs().clamp_min(1e-30)
+        return torch.where(ok, (up - lo) / torch.where(ok, hi - lo, torch.ones_like(hi)), torch.zeros_like(up)).numpy()
+    rng = np.random.default_rng(3)
+    maps = np.stack([rng.random((14, 14)), rng.random((14, 14)) ** 4 * 1e-3, np.full((14, 14), 0.7), rng.random((14, 14)) * 1e-36]).astype(np.float32)
+    for size in ((480, 640), (37, 23)):
+        out = upsample_cam(maps, size)
+        assert out.dtype == np.float32 and np.array_equal(out, reference(maps, size))
+        assert not out[2].any() and out[0].min() == 0 and out[0].max() == 1
