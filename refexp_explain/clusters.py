@@ -445,11 +445,19 @@ def uniform_choice(rs:np.random.RandomState, # advanced exactly as by the call b
     if cdf is None:
         if len(_CDF) >= 4: _CDF.clear()
         cdf = np.cumsum(np.ones(n) / n); cdf /= cdf[-1]; _CDF[n] = cdf
-    state = rs.get_state()
     new = cdf.searchsorted(rs.rand(k), side='right')  # NumPy's first round of the draw
     if len(np.unique(new)) == k: return new
-    rs.set_state(state)  # a repeat: NumPy draws again with the found ones removed; let it
-    return rs.choice(n, size=k, replace=False, p=np.ones(n) / n)
+    # a repeat: NumPy's further rounds (mtrand's `choice`), drawing only the missing ones with the found ones' p set to 0
+    # (written out rather than rewinding the generator: `get_state` costs 70 µs, more than the draw, on every call)
+    found, n_uniq, p = np.zeros(k, np.int64), 0, np.ones(n) / n
+    while True:
+        _, first = np.unique(new, return_index=True); first.sort(); new = new.take(first)  # distinct, in order of appearance
+        found[n_uniq:n_uniq + new.size] = new; n_uniq += new.size
+        if n_uniq == k: return found
+        x = rs.rand(k - n_uniq)
+        p[found[:n_uniq]] = 0
+        c = np.cumsum(p); c /= c[-1]
+        new = c.searchsorted(x, side='right')
 
 class GridKMeans:
     "Exact Lloyd K-means over the pixels of a grid: inactive pixels are one weighted zero point, blocks are assigned whole when provably possible."
