@@ -5,6 +5,7 @@
 # %% ../nbs/03_clusters.ipynb #e4eca1ff
 from __future__ import annotations
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import cv2
@@ -13,8 +14,8 @@ from numba import njit
 from .regions import Params, ActiveRegions, check_cam, heatmap_colours, active_regions, warm_mask, components
 
 # %% auto #0
-__all__ = ['blur', 'cluster_mask', 'feature_colours', 'xy_scale', 'features', 'kmeans_literal', 'uniform_choice', 'GridKMeans',
-           'kmeans_exact', 'best_run', 'kmeans_reduced', 'cluster_labels', 'background_of', 'Candidate',
+__all__ = ['blur', 'cluster_mask', 'feature_colours', 'xy_scale', 'features', 'kmeans_literal', 'uniform_choice', 'random_pixels',
+           'GridKMeans', 'kmeans_exact', 'best_run', 'kmeans_reduced', 'cluster_labels', 'background_of', 'Candidate',
            'activation_map', 'candidates_from_labels', 'Stages', 'run_stages', 'find_candidates', 'candidate_boxes',
            'show_candidates', 'cluster_image', 'show_stages']
 
@@ -459,6 +460,21 @@ def uniform_choice(rs:np.random.RandomState, # advanced exactly as by the call b
         c = np.cumsum(p); c /= c[-1]
         new = c.searchsorted(x, side='right')
 
+@lru_cache(maxsize=4096)
+def _random_pixels(n:int, k:int, runs:int, seed:int)->np.ndarray:
+    rs = np.random.RandomState(seed)  # what KMeans(random_state=seed) uses
+    idx = np.stack([uniform_choice(rs, n, k) for _ in range(runs)])
+    idx.flags.writeable = False
+    return idx
+
+def random_pixels(n:int, # pixels of the image (H·W)
+                  k:int, # clusters
+                  runs:int, # number of runs (n_init)
+                  seed:int, # random seed (an int: the draw is then a function of the four arguments, memoised)
+                 )->np.ndarray: # runs×k pixel indices (read-only)
+    "The pixels scikit-learn's `init='random'` picks for each run (`KMeans(random_state=seed)`: one `RandomState(seed)`, then `choice` per run)."
+    return _random_pixels(int(n), int(k), int(runs), int(seed))  # (constructing a RandomState alone costs 0.2 ms; the expressions of one image share n)
+
 class GridKMeans:
     "Exact Lloyd K-means over the pixels of a grid: inactive pixels are one weighted zero point, blocks are assigned whole when provably possible."
     def __init__(self, colours:np.ndarray, # H×W×3 feature colours
@@ -540,9 +556,7 @@ class GridKMeans:
                     seed:int, # random seed
                    )->np.ndarray: # runs×K×5 initial centres
         "scikit-learn's `init='random'` draw over all H·W pixels (same seed → the same pixels as `kmeans_literal`), as features."
-        rs = np.random.RandomState(seed)  # what KMeans(random_state=seed) uses
-        idx = np.stack([uniform_choice(rs, self.N, k) for _ in range(runs)])
-        y, x = np.divmod(idx, self.w)
+        y, x = np.divmod(random_pixels(self.N, k, runs, seed), self.w)
         out = np.concatenate([(x * self.sx)[..., None], (y * self.sy)[..., None], self.colours_img[y, x].astype(np.float64)], -1)
         out[~self.mask_img[y, x]] = 0  # an inactive pixel is the zero vector
         return out

@@ -282,3 +282,12 @@ def test_quadtree_index_numbers_every_block_once_and_keeps_children_together():
         assert (r.min(1) % side == 0).all() and (c.min(1) % side == 0).all()
         assert (r.max(1) - r.min(1) == side - 4).all() and (c.max(1) - c.min(1) == side - 4).all()
     assert (r4[:256].max() < 64) and (c4[256:512].min() == 64)  # top blocks in image order: row 0, then column 1
+
+
+def test_random_pixels_is_scikit_learns_draw_memoised_read_only():
+    from refexp_explain.clusters import random_pixels
+    rs = np.random.RandomState(7)
+    ref = np.stack([rs.choice(5000, 4, replace=False, p=np.ones(5000) / 5000) for _ in range(3)])
+    a = random_pixels(5000, 4, 3, 7)
+    assert np.array_equal(a, ref) and not a.flags.writeable and random_pixels(5000, 4, 3, 7) is a
+    assert not np.array_equal(random_pixels(5000, 4, 3, 8), a)
