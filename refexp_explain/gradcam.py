@@ -123,14 +123,15 @@ def _minmax01(up): # B×H×W float32
     out = np.zeros(up.shape, np.float32)
     tiny, floor = np.float32(1e-5), np.float32(1e-30)
     for b in range(up.shape[0]):
-        lo, hi = up[b, 0, 0], up[b, 0, 0]
+        lo, hi, nan = up[b, 0, 0], up[b, 0, 0], False
         for i in range(up.shape[1]):
             for j in range(up.shape[2]):
                 v = up[b, i, j]
                 if v < lo: lo = v
                 if v > hi: hi = v
+                if v != v: nan = True
         r = hi - lo
-        if not r > tiny * max(abs(hi), floor): continue  # no contrast (or NaN): all zeros
+        if nan or not r > tiny * max(abs(hi), floor): continue  # no contrast, or a NaN (PyTorch's min / max propagate it): all zeros
         for i in range(up.shape[1]):
             for j in range(up.shape[2]): out[b, i, j] = (up[b, i, j] - lo) / r
     return out

@@ -226,7 +226,8 @@ def test_upsample_minmax_is_the_tensor_expression_bit_for_bit():
         return torch.where(ok, (up - lo) / torch.where(ok, hi - lo, torch.ones_like(hi)), torch.zeros_like(up)).numpy()
     rng = np.random.default_rng(3)
     maps = np.stack([rng.random((14, 14)), rng.random((14, 14)) ** 4 * 1e-3, np.full((14, 14), 0.7), rng.random((14, 14)) * 1e-36]).astype(np.float32)
+    maps[1, 5, 6] = np.nan  # a NaN anywhere: PyTorch's min / max propagate it, and the map becomes zeros
     for size in ((480, 640), (37, 23)):
         out = upsample_cam(maps, size)
         assert out.dtype == np.float32 and np.array_equal(out, reference(maps, size))
-        assert not out[2].any() and out[0].min() == 0 and out[0].max() == 1
+        assert not out[1].any() and not out[2].any() and not out[3].any() and out[0].min() == 0 and out[0].max() == 1
