@@ -141,7 +141,7 @@ def _leaf_stats(C, A, # padded crop: H×W×3 float32 colours, bool mask (sides m
     return n, S, Q, lo, hi, s1, ss
 
 @njit(cache=True, nogil=True)
-def _quadtree_index(ni, nj, # top blocks per column / row of the padded crop
+def _quadtree_index(ni, nj, # rows and columns of top blocks in the padded crop
                     levels, # block levels (the top block's side is 4^levels pixels)
                    ):
     "The 4×4 blocks in quadtree order: each one's first row and column, and each one's index ((rows/4)×(cols/4), image order)."
@@ -462,6 +462,7 @@ def uniform_choice(rs:np.random.RandomState, # advanced exactly as by the call b
 
 @lru_cache(maxsize=4096)
 def _random_pixels(n:int, k:int, runs:int, seed:int)->np.ndarray:
+    "`random_pixels`' draw (memoised: at most 4096 draws of K·runs indices)."
     rs = np.random.RandomState(seed)  # what KMeans(random_state=seed) uses
     idx = np.stack([uniform_choice(rs, n, k) for _ in range(runs)])
     idx.flags.writeable = False
@@ -592,6 +593,7 @@ def kmeans_exact(colours:np.ndarray, # H×W×3 feature colours
 def _maps_into(a, b, # int label images of one shape
                mapping, # int64 k, all −1: filled with the cluster of b each cluster of a is in
               ):
+    "Does every cluster of `a` lie within one cluster of `b` (given the clusters `mapping` already fixed)?"
     for i in range(a.shape[0]):
         for j in range(a.shape[1]):
             u, v = a[i, j], b[i, j]
