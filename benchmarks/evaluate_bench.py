@@ -54,7 +54,7 @@ def main(argv=None):
     ap.add_argument('--json', default=None, help='write all figures to this JSON file')
     ap.add_argument('--cache', default=None, help='heatmap cache folder to use and keep (default: a temporary one, emptied first)')
     ap.add_argument('--warm-only', action='store_true', help='skip the cold run (with --cache: time a cache filled earlier)')
-    ap.add_argument('--jobs', type=int, default=1, help='joblib workers for the clustering (evaluate(n_jobs=...); default 1)')
+    ap.add_argument('--jobs', type=int, default=min(os.cpu_count() or 1, 4), help="joblib workers for the clustering (evaluate(n_jobs=...); default: the CLI's, the CPU count, at most 4)")
     ap.add_argument('--child', action='store_true', help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child: return child(args)
