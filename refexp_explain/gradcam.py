@@ -21,11 +21,11 @@ from .data import load_image
 
 # %% auto #0
 __all__ = ['COLORMAPS', 'ASSETS', 'COLOURS', 'LOCATIONS', 'EMPHASIS', 'PLACE_WORDS', 'STOP', 'RELATIONS', 'ATTRIBUTE_MARKERS',
-           'ING_NOT_VERBS', 'ED_NOT_VERBS', 'READER_VERSION', 'LIGHT_NOUNS', 'DETERMINERS', 'BACKBONES', 'gradcam_jet',
-           'opencv_jet', 'mpl_jet', 'colormap', 'threshold_intervals', 'gradcam_cells', 'upsample_cam', 'torch_threads',
-           'grad_cam', 'Scorer', 'imagenet_classes', 'concept_groups', 'words', 'Parsed', 'parse', 'colour_membership',
-           'cell_mask', 'location_mask', 'mask_term', 'preprocess', 'Design', 'ConceptScorer', 'default_scorer',
-           'image_digest', 'HeatmapCache', 'heatmap_cells', 'heatmaps', 'heatmap']
+           'ING_NOT_VERBS', 'ED_NOT_VERBS', 'COMPOUND_ED', 'READER_VERSION', 'LIGHT_NOUNS', 'DETERMINERS', 'BACKBONES',
+           'gradcam_jet', 'opencv_jet', 'mpl_jet', 'colormap', 'threshold_intervals', 'gradcam_cells', 'upsample_cam',
+           'torch_threads', 'grad_cam', 'Scorer', 'imagenet_classes', 'concept_groups', 'words', 'Parsed', 'parse',
+           'colour_membership', 'cell_mask', 'location_mask', 'mask_term', 'preprocess', 'Design', 'ConceptScorer',
+           'default_scorer', 'image_digest', 'HeatmapCache', 'heatmap_cells', 'heatmaps', 'heatmap']
 
 # %% ../nbs/01_gradcam.ipynb #9de6282a
 @njit(cache=True, nogil=True)
@@ -248,7 +248,10 @@ ING_NOT_VERBS = {'building', 'ring', 'string', 'king', 'wing', 'painting', 'clot
 ED_NOT_VERBS = {'bed', 'red', 'shed', 'sled', 'seed', 'weed', 'reed', 'sunbed', 'flowerbed', 'need', 'speed', 'steed', 'tweed',
                 'hundred', 'feed', 'bred'}
 
-READER_VERSION = 2  # of `words` / `parse`: part of the scorer's version, so a changed reader never reads stale heatmaps from the cache
+COMPOUND_ED = {'shaped', 'coloured', 'colored', 'legged', 'haired', 'eyed', 'sided', 'sized', 'striped', 'patterned', 'handled', 'rimmed',
+               'lidded', 'sleeved', 'necked', 'edged', 'hooded', 'wheeled', 'winged', 'tailed', 'footed'}  # second halves of open compound adjectives
+
+READER_VERSION = 3  # of `words` / `parse`: part of the scorer's version, so a changed reader never reads stale heatmaps from the cache
 LIGHT_NOUNS = {'set', 'model', 'piece', 'pack', 'kind', 'type', 'pair', 'bunch', 'group', 'pile', 'stack'}  # heads that defer to their modifier
 
 def words(text:str)->list:
@@ -257,7 +260,7 @@ def words(text:str)->list:
     return re.findall(r"[^\W_]+(?:['-][^\W_]+)*", t)  # "see-through" is one word (not "see" + the marker "through")
 
 def _is_participle(w:str)->bool:
-    return (len(w) > 4 and w.endswith('ing') and w not in ING_NOT_VERBS) or (len(w) > 4 and w.endswith('ed') and w not in ED_NOT_VERBS)
+    return (len(w) > 4 and w.endswith('ing') and w not in ING_NOT_VERBS) or (len(w) > 4 and w.endswith('ed') and w not in ED_NOT_VERBS and w not in COMPOUND_ED)
 
 @dataclass(frozen=True)
 class Parsed:
@@ -336,8 +339,9 @@ def parse(expression:str, # a referring expression
     locations = [w for w in placed if w in LOCATIONS]
     axes = {LOCATIONS[w][0] for w in locations}
     locations = tuple(dict.fromkeys(locations + [w for w in opposite if LOCATIONS[w][0] not in axes]))  # only on an axis not named
-    noun = content[-1] if content else ''
-    if noun in LIGHT_NOUNS and len(content) > 1: noun = content[-2]  # "measuring spoon set", "space shuttle model": the modifier names the thing
+    heads = [w for w in content if w not in COMPOUND_ED]  # "candle shaped like a clam": "shaped" modifies, it names nothing
+    noun = heads[-1] if heads else ''
+    if noun in LIGHT_NOUNS and len(heads) > 1: noun = heads[-2]  # "measuring spoon set", "space shuttle model": the modifier names the thing
     return Parsed(expression, tuple(ws), tuple(head), noun, segments, colours, locations,
                   any(w in EMPHASIS for w in placed))
 

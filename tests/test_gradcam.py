@@ -189,6 +189,16 @@ def test_reader_light_heads_and_hyphens():
     assert ConceptScorer().version.startswith(f"{READER_VERSION}.")
 
 
+def test_reader_open_compound_adjectives():
+    "'heart shaped', 'long haired', 'cream coloured': the -ed half neither starts a relation nor is the head noun."
+    assert parse("the heart shaped balloon next to the door").noun == 'balloon'
+    assert parse("a long haired cat sitting on the mat").noun == 'cat'
+    assert parse("the mug shaped like an owl").noun == 'mug'
+    p = parse("cream coloured jug with a blue lid")
+    assert p.noun == 'jug' and p.head == ('cream', 'coloured', 'jug') and p.colours == ('white', 'blue')  # cream: a white
+    assert parse("the car parked by the tree").noun == 'car'  # a participle still starts a relation
+
+
 def test_torch_threads_sets_and_restores():
     import torch
     from refexp_explain.gradcam import torch_threads
