@@ -15,8 +15,8 @@ from .regions import Params
 from . import evaluation as ev
 
 # %% auto #0
-__all__ = ['PROG', 'load_plugins', 'method_name', 'parse_sets', 'params_from', 'cmd_evaluate', 'locate', 'cmd_locate',
-           'build_parser', 'main']
+__all__ = ['PROG', 'SCORERS', 'load_plugins', 'method_name', 'parse_sets', 'params_from', 'scorer_from', 'cmd_evaluate', 'locate',
+           'cmd_locate', 'build_parser', 'main']
 
 # %% ../nbs/09_cli.ipynb #d8c805ad
 PROG = 'refexp-explain'
@@ -63,6 +63,20 @@ def params_from(items:list|None, base:Params|None=None)->Params:
     try: return base.replace(**sets) if sets else base
     except ValueError as e: raise ValueError(f"--set: {e}") from None
 
+SCORERS = ('concept', 'concept-lite1', 'concept-lite2', 'captioner', 'captioner:FOLDER')  # what `--scorer` takes
+
+def scorer_from(name:str|None, # a name of `SCORERS` (None or 'concept': the default)
+               ):
+    "The scorer `--scorer` names (None for the default concept scorer); ValueError naming the known ones."
+    if name in (None, 'concept'): return None
+    if name in ('concept-lite1', 'concept-lite2'):
+        from refexp_explain.gradcam import ConceptScorer
+        return ConceptScorer(backbone=name.split('-')[1])
+    if name == 'captioner' or (name.startswith('captioner:') and name[len('captioner:'):].strip()):
+        from refexp_explain.captioner import load_captioner
+        return load_captioner(name.partition(':')[2].strip() or 'synth')
+    raise ValueError(f"--scorer {name!r}: unknown scorer (known: {', '.join(SCORERS)})")
+
 # %% ../nbs/09_cli.ipynb #ea339858
 def cmd_evaluate(args)->int:
     "Run the evaluation (and comparisons), write the results folder, print the summary."
@@ -72,7 +86,7 @@ def cmd_evaluate(args)->int:
     ds = load_dataset(path)
     if args.images is not None and args.images < 1: raise ValueError(f"--images must be at least 1, got {args.images}")
     if args.jobs == 0: raise ValueError("--jobs must not be 0 (1: one process, N: N workers, -1: all cores)")
-    opts = dict(k=args.k, threshold=args.threshold, images=args.images, progress=not args.quiet, n_jobs=args.jobs)
+    opts = dict(k=args.k, threshold=args.threshold, images=args.images, progress=not args.quiet, n_jobs=args.jobs, scorer=scorer_from(args.scorer))
     if args.no_cache: opts['cache'] = False
     t0 = time.perf_counter()
     runs = [ev.evaluate(ds, name, params, **opts) for name in [args.method, *(args.compare or [])]]
@@ -94,6 +108,7 @@ def locate(image, # image path or H×W×3 array
            expression:str, # the referring expression
            params:Params|None=None, # the method's constants
            cache=None, # a gradcam.HeatmapCache (default HeatmapCache()); False for none
+           scorer=None, # the image–text model (default: `gradcam.default_scorer()`)
           )->tuple: # (image array, `Stages` of stages 2–3, whose .candidates are ranked)
     "The paper's method on one image and expression: the heatmap and every stage of the clustering."
     from refexp_explain import gradcam
@@ -102,7 +117,7 @@ def locate(image, # image path or H×W×3 array
     params = Params() if params is None else params
     img = load_image(image)
     cache = None if cache is False else (gradcam.HeatmapCache() if cache is None else cache)
-    cam = gradcam.heatmap(img, expression.strip(), cache=cache)
+    cam = gradcam.heatmap(img, expression.strip(), scorer=scorer, cache=cache)
     return img, run_stages(cam, params, image=img)
 
 def cmd_locate(args)->int:
@@ -110,7 +125,7 @@ def cmd_locate(args)->int:
     if not Path(args.image).is_file(): raise FileNotFoundError(f"{args.image}: no such image file")
     if args.top < 1: raise ValueError(f"--top must be at least 1, got {args.top}")
     params = params_from(args.set)
-    img, st = locate(args.image, args.expression, params, cache=False if args.no_cache else None)
+    img, st = locate(args.image, args.expression, params, cache=False if args.no_cache else None, scorer=scorer_from(args.scorer))
     cands = st.candidates[:args.top]
     out = dict(image=str(args.image), expression=args.expression.strip(), width=int(img.shape[1]), height=int(img.shape[0]),
                candidates=[dict(rank=i + 1, box=[round(float(v), 2) for v in c.box], activation=round(float(c.activation), 6),
@@ -145,6 +160,7 @@ def build_parser()->argparse.ArgumentParser:
     e.add_argument('--threshold', type=float, default=0.0, help='a candidate finds the target when S > this (default 0)')
     e.add_argument('--images', type=int, metavar='N', help='evaluate only the first N images (a quick look)')
     e.add_argument('--no-cache', action='store_true', help='do not read or write the heatmap cache ($REFEXP_CACHE)')
+    e.add_argument('--scorer', metavar='NAME', help="the image-text model: concept (default), concept-lite1, concept-lite2 (extra [backbones]), captioner (the shipped one) or captioner:FOLDER (a checkpoint)")
     e.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     e.add_argument('--quiet', action='store_true', help='no progress bar')
     e.add_argument('--jobs', type=int, default=min(os.cpu_count() or 1, 4), metavar='N',
@@ -159,6 +175,7 @@ def build_parser()->argparse.ArgumentParser:
     l.add_argument('--top', type=int, default=3, help='how many ranked candidates (default 3)')
     l.add_argument('--set', action='append', metavar='KEY=VALUE', help="change one of the method's parameters (repeatable)")
     l.add_argument('--no-cache', action='store_true', help='do not read or write the heatmap cache')
+    l.add_argument('--scorer', metavar='NAME', help="the image-text model: concept (default), concept-lite1, concept-lite2 (extra [backbones]), captioner (the shipped one) or captioner:FOLDER (a checkpoint)")
     l.set_defaults(func=cmd_locate)
     return p
 
