@@ -148,6 +148,7 @@ def build_parser()->argparse.ArgumentParser:
     p = _Parser(prog=PROG, description='Find the image regions a referring expression describes by clustering the Grad-CAM heatmap of an image-text model.')
     sub = p.add_subparsers(dest='command', metavar='COMMAND', parser_class=_Parser)
     sub.required = True
+    scorer_help = 'the image-text model: concept (default), concept-lite1, concept-lite2 (extra [backbones]), captioner (the shipped one) or captioner:FOLDER (a checkpoint)'
     e = sub.add_parser('evaluate', help='evaluate a method on a dataset and write a results folder',
                        description='Evaluate a method on a referring-expression dataset; write results.json, records.csv, report.md and figures; print the summary.',
                        epilog='example: refexp-explain evaluate --compare centre --set kernel=15')
@@ -160,7 +161,7 @@ def build_parser()->argparse.ArgumentParser:
     e.add_argument('--threshold', type=float, default=0.0, help='a candidate finds the target when S > this (default 0)')
     e.add_argument('--images', type=int, metavar='N', help='evaluate only the first N images (a quick look)')
     e.add_argument('--no-cache', action='store_true', help='do not read or write the heatmap cache ($REFEXP_CACHE)')
-    e.add_argument('--scorer', metavar='NAME', help="the image-text model: concept (default), concept-lite1, concept-lite2 (extra [backbones]), captioner (the shipped one) or captioner:FOLDER (a checkpoint)")
+    e.add_argument('--scorer', metavar='NAME', help=scorer_help)
     e.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     e.add_argument('--quiet', action='store_true', help='no progress bar')
     e.add_argument('--jobs', type=int, default=min(os.cpu_count() or 1, 4), metavar='N',
@@ -175,7 +176,7 @@ def build_parser()->argparse.ArgumentParser:
     l.add_argument('--top', type=int, default=3, help='how many ranked candidates (default 3)')
     l.add_argument('--set', action='append', metavar='KEY=VALUE', help="change one of the method's parameters (repeatable)")
     l.add_argument('--no-cache', action='store_true', help='do not read or write the heatmap cache')
-    l.add_argument('--scorer', metavar='NAME', help="the image-text model: concept (default), concept-lite1, concept-lite2 (extra [backbones]), captioner (the shipped one) or captioner:FOLDER (a checkpoint)")
+    l.add_argument('--scorer', metavar='NAME', help=scorer_help)
     l.set_defaults(func=cmd_locate)
     return p
 
