@@ -5,7 +5,7 @@
 # %% ../nbs/05_sweep.ipynb #72766b87
 from __future__ import annotations
 import html, io, itertools, math, os, threading, time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -228,8 +228,8 @@ def _score_image(samples:list, cells:list, settings:list, k:int, threshold:float
     return out
 
 def _records(samples:list, heatmaps:Heatmaps, settings:list, k:int, threshold:float, n_jobs, progress:bool,
-             stale:Callable|None=None, memo:LabelMemo|None=None, threads:int=1)->list|None:
-    "Records of every (setting, sample), sorted by setting then sample; None if `stale()` turned true meanwhile."
+             stale:Callable|None=None, memo:LabelMemo|None=None, threads:int=1, done:Callable|None=None)->list|None:
+    "Records of every (setting, sample), sorted by setting then sample; None if `stale()` turned true meanwhile; `done(n, total)` after each image."
     missing = [s.id for s in samples if s.id not in heatmaps]
     if missing: raise ValueError(f"no heatmap for {len(missing)} samples (e.g. {missing[0]!r}): run cache_heatmaps on these images first")
     groups = _by_image(samples)
@@ -240,17 +240,20 @@ def _records(samples:list, heatmaps:Heatmaps, settings:list, k:int, threshold:fl
         def one(g):
             if stale is not None and stale(): return None
             return _score_image(g, [heatmaps.cells[s.id] for s in g], settings, k, threshold, memo)
-        if threads > 1:  # the compiled kernels release the GIL, so threads share the work and the memo
-            with ThreadPoolExecutor(threads) as ex: parts = list(ex.map(one, sorted(groups, key=len, reverse=True)))  # (the longest first)
-        else: parts = (one(g) for g in groups)
-        for part in parts:
-            if part is None: return None
+        def parts():  # each image's records as it is done
+            if threads <= 1: yield from (one(g) for g in groups); return
+            with ThreadPoolExecutor(threads) as ex:  # the compiled kernels release the GIL, so threads share the work and the memo
+                yield from (f.result() for f in as_completed([ex.submit(one, g) for g in sorted(groups, key=len, reverse=True)]))  # (the longest first)
+        for part in parts():
+            if part is None: return None  # (images not begun yet return at once: `one` checks stale first)
             recs += part
+            if done is not None: done(len(recs) // len(settings), len(samples))
     else:
         out = Parallel(n_jobs=n_jobs, return_as='generator')(jobs)
         for part in tqdm(out, total=len(groups), desc='sweep', unit='image', disable=not progress, leave=False):
             if stale is not None and stale(): return None
             recs += part
+            if done is not None: done(len(recs) // len(settings), len(samples))
     recs.sort(key=lambda r: (r['setting'], order[r['sample']]))
     return recs
 
@@ -568,9 +571,10 @@ def dataset_table(samples:list, # the samples to score
                   stale:Callable|None=None, # stop early, returning None, when stale() is true
                   memo:LabelMemo|None=None, # K-means labels kept between calls (in this process only, n_jobs=1)
                   threads:int=1, # with n_jobs=1 and a memo or stale: threads of this process that share the images (and the memo)
+                  done:Callable|None=None, # called as done(samples scored, all samples) after each image (the explorer shows it)
                  )->pd.DataFrame|None: # one row per difficulty
     "The outcome table of one setting over the samples: counts of 1st/2nd/3rd/none, hit@1, hit@k, mean S, candidates."
-    recs = _records(samples, heatmaps, [params], k, threshold, n_jobs, False, stale, memo, threads)
+    recs = _records(samples, heatmaps, [params], k, threshold, n_jobs, False, stale, memo, threads, done)
     if recs is None: return None
     return pd.DataFrame(summary_rows(recs, k)).set_index('difficulty')
 
@@ -740,8 +744,11 @@ class Explorer(widgets.VBox):
         self.sample_info.value = sample_html(self.view)
 
     def _compute_dataset(self, params, stale):
-        t0 = time.perf_counter()
-        table = dataset_table(self.samples, self.heatmaps, params, self.k, self.threshold, self.n_jobs, stale, self.memo, self.threads)
+        t0, shown = time.perf_counter(), [time.perf_counter()]
+        def done(n, total):  # "computing… n of total", at most twice a second
+            if n < total and not stale() and time.perf_counter() - shown[0] >= 0.5:
+                shown[0] = time.perf_counter(); self.dataset_status.value = f"<i>computing… {n} of {total} expressions</i>"
+        table = dataset_table(self.samples, self.heatmaps, params, self.k, self.threshold, self.n_jobs, stale, self.memo, self.threads, done)
         if table is None: return None
         return table, outcome_bars(table, self.k), time.perf_counter() - t0
 

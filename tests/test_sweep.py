@@ -154,6 +154,17 @@ def test_dataset_table_over_threads_is_the_one_threads(cached):
     assert dataset_table(samples, hm, Params(kernel=9), memo=LabelMemo(), threads=2, stale=stale) is None
 
 
+def test_dataset_table_reports_progress(cached):
+    "done(n, total) after each image, in this thread and over worker processes: n rises to the number of samples."
+    ds, images, hm = cached
+    samples = select_samples(ds, images)
+    for kw in (dict(memo=LabelMemo(), threads=2), dict(n_jobs=2)):
+        seen = []
+        dataset_table(samples, hm, Params(), done=lambda n, total: seen.append((n, total)), **kw)
+        ns = [n for n, _ in seen]
+        assert len(seen) == len({s.image.id for s in samples}) and ns == sorted(ns) and seen[-1] == (len(samples), len(samples)), seen
+
+
 # --- the explorer's update logic
 
 def test_odd_kernel_and_tied_weights():
