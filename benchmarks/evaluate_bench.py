@@ -54,10 +54,13 @@ def main(argv=None):
     ap.add_argument('--json', default=None, help='write all figures to this JSON file')
     ap.add_argument('--cache', default=None, help='heatmap cache folder to use and keep (default: a temporary one, emptied first)')
     ap.add_argument('--warm-only', action='store_true', help='skip the cold run (with --cache: time a cache filled earlier)')
-    ap.add_argument('--jobs', type=int, default=min(os.cpu_count() or 1, 4), help="joblib workers for the clustering (evaluate(n_jobs=...); default: the CLI's, the CPU count, at most 4)")
+    ap.add_argument('--jobs', type=int, default=None, help="joblib workers for the clustering (evaluate(n_jobs=...); default: the CLI's, the CPU count, at most 4)")
     ap.add_argument('--child', action='store_true', help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    if args.child: return child(args)
+    if args.child: return child(args)  # (the parent passes --jobs: the child's imports are timed)
+    if args.jobs is None:
+        from refexp_explain.evaluation import default_workers
+        args.jobs = default_workers()
 
     import pandas as pd
     from refexp_explain.data import load_dataset, bundled_dataset_path

@@ -19,9 +19,11 @@ def main(argv=None):
     ap.add_argument('--grid', default='shared', choices=('shared', 'kmeans'),
                     help="'shared': T_h × w_r × min_area (settings share K-means through the label memo); "
                          "'kmeans': T_h × T_m × kernel (most settings need their own K-means)")
-    ap.add_argument('--threads', type=int, default=min(os.cpu_count() or 1, 4), help="the dataset panel's threads (default: the explorer's, the CPU count, at most 4)")
+    ap.add_argument('--threads', type=int, default=None, help="the dataset panel's threads (default: the explorer's, the CPU count, at most 4)")
     ap.add_argument('--skip', default='', help="comma-separated parts to skip: one, grid, explorer")
     a = ap.parse_args(argv)
+    from refexp_explain.evaluation import default_workers
+    if a.threads is None: a.threads = default_workers()
     import numpy as np
     from refexp_explain.data import load_dataset, bundled_dataset_path
     from refexp_explain.regions import Params

@@ -164,7 +164,7 @@ def build_parser()->argparse.ArgumentParser:
     e.add_argument('--scorer', metavar='NAME', help=scorer_help)
     e.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     e.add_argument('--quiet', action='store_true', help='no progress bar')
-    e.add_argument('--jobs', type=int, default=min(os.cpu_count() or 1, 4), metavar='N',
+    e.add_argument('--jobs', type=int, default=ev.default_workers(), metavar='N',
                    help='worker processes for the clustering (default: the CPU count, at most 4; 1: none, all in this process; -1: all cores)')
     e.set_defaults(func=cmd_evaluate)
     l = sub.add_parser('locate', help='find the regions an expression describes in one image',

@@ -4,7 +4,7 @@
 
 # %% ../nbs/04_evaluation.ipynb #6afb918f
 from __future__ import annotations
-import json, math, platform, sys, time, zlib
+import json, math, os, platform, sys, time, zlib
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -27,9 +27,9 @@ __all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'QUEUED', 'SUMMARY
            'outcome_labels', 'outcome', 'pointing', 'StatResult', 'expected_counts', 'chi2_independence',
            'fisher_exact', 'mcnemar', 'choose_test', 'bootstrap_ci', 'Prediction', 'Method', 'register_method',
            'get_method', 'Upsampled', 'gradcam_method', 'centre_method', 'random_boxes', 'random_method',
-           'score_prediction', 'summarise', 'Results', 'select_images', 'evaluate', 'Comparison', 'compare',
-           'plot_outcomes', 'show_gallery', 'markdown_table', 'summary_table', 'report_markdown', 'save_results',
-           'load_results']
+           'score_prediction', 'summarise', 'Results', 'select_images', 'default_workers', 'evaluate', 'Comparison',
+           'compare', 'plot_outcomes', 'show_gallery', 'markdown_table', 'summary_table', 'report_markdown',
+           'save_results', 'load_results']
 
 # %% ../nbs/04_evaluation.ipynb #d70851ed
 def _boxes(boxes, what:str='box')->np.ndarray:
@@ -435,6 +435,10 @@ class _Batches:
             for slot, v in zip(slots, self.par(tasks)): slot.value = v; yield slot
 
 QUEUED = 1024  # tasks queued for workers before they run (see `evaluate`)
+
+def default_workers()->int:
+    "The workbench's default number of workers (the command line's `--jobs`, the explorer's threads): the CPU count, at most 4."
+    return min(os.cpu_count() or 1, 4)
 
 
 def evaluate(dataset, # a Dataset, or the path of a dataset folder

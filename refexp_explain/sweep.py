@@ -4,7 +4,7 @@
 
 # %% ../nbs/05_sweep.ipynb #72766b87
 from __future__ import annotations
-import html, io, itertools, math, os, threading, time
+import html, io, itertools, math, threading, time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -20,7 +20,7 @@ from fastcore.meta import delegates
 from .data import DIFFICULTIES, Dataset, Sample, load_dataset, load_image
 from .regions import Params, FIELDS
 from .clusters import find_candidates, run_stages, Stages, cluster_labels
-from .evaluation import Prediction, score_prediction, summarise, outcome_labels, select_images
+from .evaluation import Prediction, score_prediction, summarise, outcome_labels, select_images, default_workers
 from . import gradcam
 
 # %% auto #0
@@ -236,24 +236,20 @@ def _records(samples:list, heatmaps:Heatmaps, settings:list, k:int, threshold:fl
     order = {s.id: i for i, s in enumerate(samples)}
     jobs = (delayed(_score_image)(g, [heatmaps.cells[s.id] for s in g], settings, k, threshold) for g in groups)
     recs = []
-    if n_jobs in (None, 1) and (stale is not None or memo is not None):  # in this process: stale checks between images, a lasting memo
-        def one(g):
-            if stale is not None and stale(): return None
-            return _score_image(g, [heatmaps.cells[s.id] for s in g], settings, k, threshold, memo)
-        def parts():  # each image's records as it is done
-            if threads <= 1: yield from (one(g) for g in groups); return
+    def one(g):
+        if stale is not None and stale(): return None
+        return _score_image(g, [heatmaps.cells[s.id] for s in g], settings, k, threshold, memo)
+    def parts():  # each image's records as it is done
+        if not (n_jobs in (None, 1) and (stale is not None or memo is not None)):  # worker processes
+            yield from tqdm(Parallel(n_jobs=n_jobs, return_as='generator')(jobs), total=len(groups), desc='sweep', unit='image', disable=not progress, leave=False)
+        elif threads <= 1: yield from (one(g) for g in groups)  # in this process: stale checks between images, a lasting memo
+        else:
             with ThreadPoolExecutor(threads) as ex:  # the compiled kernels release the GIL, so threads share the work and the memo
                 yield from (f.result() for f in as_completed([ex.submit(one, g) for g in sorted(groups, key=len, reverse=True)]))  # (the longest first)
-        for part in parts():
-            if part is None: return None  # (images not begun yet return at once: `one` checks stale first)
-            recs += part
-            if done is not None: done(len(recs) // len(settings), len(samples))
-    else:
-        out = Parallel(n_jobs=n_jobs, return_as='generator')(jobs)
-        for part in tqdm(out, total=len(groups), desc='sweep', unit='image', disable=not progress, leave=False):
-            if stale is not None and stale(): return None
-            recs += part
-            if done is not None: done(len(recs) // len(settings), len(samples))
+    for part in parts():
+        if part is None or (stale is not None and stale()): return None  # (images not begun yet return at once: `one` checks stale first)
+        recs += part
+        if done is not None: done(len(recs) // len(settings), len(samples))
     recs.sort(key=lambda r: (r['setting'], order[r['sample']]))
     return recs
 
@@ -632,7 +628,7 @@ class Explorer(widgets.VBox):
         self.memo = LabelMemo(memo_bytes)
         if not self.samples: raise ValueError("explore: no samples to show")
         self.k, self.threshold, self.n_jobs, self.panel_width = k, threshold, n_jobs, panel_width
-        self.threads = min(os.cpu_count() or 1, 4) if threads is None else int(threads)
+        self.threads = default_workers() if threads is None else int(threads)
         self._params = Params() if params is None else params
         self._images = OrderedDict()
         self._syncing = False
