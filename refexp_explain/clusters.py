@@ -204,79 +204,93 @@ def _pair_terms(c, cn):
     return G, Ga, cst, dup
 
 @njit(cache=True, nogil=True)
+def _survivors(g, cand, nc, keep, c, cn, mid, half, G, Ga, cst, dup):
+    "Block g's candidates that may own one of its points: (k*, the centre nearest the block's middle; how many survive, written to keep — which may be cand itself)."
+    D = c.shape[1]
+    ks, bd = cand[0], np.inf  # the candidate nearest to the middle (by |c|² − 2 m·c, first of equals)
+    for ii in range(nc):
+        z = cand[ii]; d = cn[z]
+        for q in range(D): d -= 2.0 * mid[g, q] * c[z, q]
+        if d < bd: bd, ks = d, z
+    nk = 0  # the surviving candidates, compacted (ascending order kept)
+    for ii in range(nc):
+        z = cand[ii]
+        if z != ks:
+            if dup[ks, z]: continue  # a duplicate of k* (of higher index: it gets no points)
+            val = cst[ks, z]  # max over the box of d²(p, c_k*) − d²(p, c_z)
+            for q in range(D): val += G[ks, z, q] * mid[g, q] + Ga[ks, z, q] * half[g, q]
+            if val < -1e-12: continue  # all of the box is nearer k*
+        keep[nk] = z; nk += 1
+    return ks, nk
+
+@njit(cache=True, nogil=True)
+def _whole(g, b, lev, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab, want_inertia, e):
+    "Block g (number b of its level) belongs to k* whole: add its count and sums; returns its part of the inertia."
+    D = c.shape[1]
+    W[ks] += n[g]
+    for q in range(D): Sm[ks, q] += S[g, q]
+    if want_inertia:
+        sc = 0.0
+        for q in range(D): sc += S[g, q] * c[ks, q]
+        e += max(Q[g] - 2.0 * sc + n[g] * cn[ks], 0.0)  # Σ |p − c|² over the block's pixels
+    if want_lab:
+        s = 4 << (2 * (nlev - 1 - lev))
+        f4 = b * (s // 4) * (s // 4)  # its first 4×4 block (quadtree order)
+        for rr in range(r4[f4], r4[f4] + s):
+            for cc in range(c4[f4], c4[f4] + s):
+                if A[rr, cc]: lab[rr, cc] = ks
+    return e
+
+@njit(cache=True, nogil=True)
+def _pixels(b, keep, nk, x, c, cn, r4, c4, A, C, x0, y0, sx, sy, W, Sm, lab, want_lab, want_inertia, e):
+    "A 4×4 block on a boundary: its active pixels one by one; returns their part of the inertia."
+    D = c.shape[1]
+    for rr in range(r4[b], r4[b] + 4):
+        for cc in range(c4[b], c4[b] + 4):
+            if not A[rr, cc]: continue
+            _pixel(x, rr, cc, C, x0, y0, sx, sy)
+            kb = _nearest(x, c, cn, keep, nk)
+            W[kb] += 1.0
+            for q in range(D): Sm[kb, q] += x[q]
+            if want_inertia: e += _d2(x, c[kb])
+            if want_lab: lab[rr, cc] = kb
+    return e
+
+@njit(cache=True, nogil=True)
 def _filter_pass(c, # K×5 centres
                  n, S, Q, mid, half, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, # the grid (`GridKMeans._grid`)
                  W, Sm, # out: K weights, K×5 feature sums (the zero point included)
                  lab, want_lab, # out: labels of the padded crop's active pixels, if want_lab
                  want_inertia=True, # also sum the inertia (Lloyd's steps do not need it: 0 is returned)
                 ):
-    "One exact assignment step by the filtering algorithm; returns (inertia, the zero point's cluster)."
+    "One exact assignment step by the filtering algorithm (three block levels, walked depth first); returns (inertia, the zero point's cluster)."
     K, D = c.shape
     cn, k0 = _sqnorms(c)
     G, Ga, cst, dup = _pair_terms(c, cn)
     W[:] = 0.0; Sm[:] = 0.0
-    nlev = len(off) - 1
-    depth = 16 * nlev + 1  # a walk holds at most 15 pending siblings per level
-    st_lev = np.empty(depth, np.int64); st_b = np.empty(depth, np.int64)
-    st_c = np.empty((depth, K), np.int64); st_nc = np.empty(depth, np.int64)
+    nlev = len(off) - 1  # three (`_LEVELS`): the walk below is written out for them
+    c0, c1, c2 = np.arange(K), np.empty(K, np.int64), np.empty(K, np.int64)  # each level's survivors
+    cand = np.arange(K)
     x = np.empty(D)
     inertia = 0.0
     for b0 in range(nb0):
-        if n[off[0] + b0] == 0: continue
-        st_lev[0], st_b[0], st_nc[0] = 0, b0, K
-        for j in range(K): st_c[0, j] = j
-        sp = 1
-        while sp > 0:
-            sp -= 1
-            lev, b, nc = st_lev[sp], st_b[sp], st_nc[sp]
-            g = off[lev] + b
-            ks, bd = st_c[sp, 0], np.inf  # the candidate nearest to the middle (by |c|² − 2 m·c, first of equals)
-            for ii in range(nc):
-                z = st_c[sp, ii]; d = cn[z]
-                for q in range(D): d -= 2.0 * mid[g, q] * c[z, q]
-                if d < bd: bd, ks = d, z
-            keep, nk = st_c[sp], 0  # the surviving candidates, compacted in place (ascending order kept)
-            for ii in range(nc):
-                z = st_c[sp, ii]
-                if z != ks:
-                    if dup[ks, z]: continue  # a duplicate of k* (of higher index: it gets no points)
-                    val = cst[ks, z]  # max over the box of d²(p, c_k*) − d²(p, c_z)
-                    for q in range(D): val += G[ks, z, q] * mid[g, q] + Ga[ks, z, q] * half[g, q]
-                    if val < -1e-12: continue  # all of the box is nearer k*
-                keep[nk] = z; nk += 1
-            if nk == 1:  # the whole block belongs to k*
-                W[ks] += n[g]
-                for q in range(D): Sm[ks, q] += S[g, q]
-                if want_inertia:
-                    sc = 0.0
-                    for q in range(D): sc += S[g, q] * c[ks, q]
-                    inertia += max(Q[g] - 2.0 * sc + n[g] * cn[ks], 0.0)  # Σ |p − c|² over the block's pixels
-                if want_lab:
-                    s = 4 << (2 * (nlev - 1 - lev))
-                    f4 = b * (s // 4) * (s // 4)  # its first 4×4 block (quadtree order)
-                    for rr in range(r4[f4], r4[f4] + s):
-                        for cc in range(c4[f4], c4[f4] + s):
-                            if A[rr, cc]:
-                                lab[rr, cc] = ks
-            elif lev + 1 < nlev:  # push the non-empty children, each with the survivors
-                base = sp
-                for t in range(15, -1, -1):
-                    cb = b * 16 + t
-                    if n[off[lev + 1] + cb] == 0: continue
-                    st_lev[sp], st_b[sp], st_nc[sp] = lev + 1, cb, nk
-                    if sp != base:
-                        for ii in range(nk): st_c[sp, ii] = st_c[base, ii]
-                    sp += 1
-            else:  # a 4×4 block on a boundary: its active pixels one by one
-                for rr in range(r4[b], r4[b] + 4):
-                    for cc in range(c4[b], c4[b] + 4):
-                        if not A[rr, cc]: continue
-                        _pixel(x, rr, cc, C, x0, y0, sx, sy)
-                        kb = _nearest(x, c, cn, keep, nk)
-                        W[kb] += 1.0
-                        for q in range(D): Sm[kb, q] += x[q]
-                        if want_inertia: inertia += _d2(x, c[kb])
-                        if want_lab: lab[rr, cc] = kb
+        g0 = off[0] + b0
+        if n[g0] == 0: continue
+        ks, n0k = _survivors(g0, cand, K, c0, c, cn, mid, half, G, Ga, cst, dup)
+        if n0k == 1:
+            inertia = _whole(g0, b0, 0, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab, want_inertia, inertia); continue
+        for t1 in range(16):
+            b1 = b0 * 16 + t1; g1 = off[1] + b1
+            if n[g1] == 0: continue
+            ks, n1k = _survivors(g1, c0, n0k, c1, c, cn, mid, half, G, Ga, cst, dup)
+            if n1k == 1:
+                inertia = _whole(g1, b1, 1, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab, want_inertia, inertia); continue
+            for t2 in range(16):
+                b2 = b1 * 16 + t2; g2 = off[2] + b2
+                if n[g2] == 0: continue
+                ks, n2k = _survivors(g2, c1, n1k, c2, c, cn, mid, half, G, Ga, cst, dup)
+                if n2k == 1: inertia = _whole(g2, b2, 2, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab, want_inertia, inertia)
+                else: inertia = _pixels(b2, c2, n2k, x, c, cn, r4, c4, A, C, x0, y0, sx, sy, W, Sm, lab, want_lab, want_inertia, inertia)
     W[k0] += n0
     return inertia + n0 * cn[k0], k0
 
