@@ -160,6 +160,32 @@ def _quadtree_index(ni, nj, # rows and columns of top blocks in the padded crop
     return r4, c4, qidx
 
 @njit(cache=True, nogil=True)
+def _level_sums(n4, S4, Q4, # per 4×4 block (quadtree order): active pixels, feature sums (×5), Σ |f|²
+                levels, # block levels
+               ):
+    "Every block's count and sums, all levels coarsest first, a parent's adding its 16 children's in order; and each level's first index (levels + 1 offsets)."
+    nb, D = S4.shape
+    sizes = np.empty(levels, np.int64)  # blocks per level, coarsest first
+    for lev in range(levels): sizes[lev] = nb // (1 << (4 * (levels - 1 - lev)))
+    off = np.zeros(levels + 1, np.int64)
+    for lev in range(levels): off[lev + 1] = off[lev] + sizes[lev]
+    tot = off[levels]
+    n, S, Q = np.empty(tot), np.empty((tot, D)), np.empty(tot)
+    n[off[levels - 1]:], S[off[levels - 1]:], Q[off[levels - 1]:] = n4, S4, Q4
+    for lev in range(levels - 2, -1, -1):  # a level from the one below it
+        child = off[lev + 1]
+        for b in range(sizes[lev]):
+            g, t0 = off[lev] + b, child + 16 * b
+            a, z = 0.0, 0.0
+            for t in range(16): a += n[t0 + t]; z += Q[t0 + t]
+            n[g], Q[g] = a, z
+            for q in range(D):
+                v = 0.0
+                for t in range(16): v += S[t0 + t, q]
+                S[g, q] = v
+    return n, S, Q, off
+
+@njit(cache=True, nogil=True)
 def _block_boxes(lo4, hi4, # per 4×4 block (quadtree order): min / max of each feature (empty blocks: +inf / −inf)
                  n, # active pixels per block, all levels, coarsest first
                  levels, # block levels
@@ -223,7 +249,7 @@ def _survivors(g, cand, nc, keep, c, cn, mid, half, G, Ga, cst, dup):
         keep[nk] = z; nk += 1
     return ks, nk
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline='always')  # (inlined: 1.5× faster inertia passes; inlining _pixels too made Lloyd's passes 1.8× slower)
 def _whole(g, b, lev, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab, want_inertia, e):
     "Block g (number b of its level) belongs to k* whole: add its count and sums; returns its part of the inertia."
     D = c.shape[1]
@@ -446,7 +472,6 @@ def _lloyd_runs(init, # R×K×5 initial centres
     return C_out, it_out, lead
 
 # %% ../nbs/03_clusters.ipynb #503ac1a4
-_ONES16, _SUM16x5 = np.ones(16), np.tile(np.eye(5), (16, 1))  # sums over a block's 16 children by matmul
 _LEVELS = 3  # block levels: 64×64, 16×16, 4×4 (each level splits a block into 4×4 children)
 
 _CDF = {}  # n → the cumulative sum `RandomState.choice` makes of p = 1/n (8 bytes a pixel; kept for at most 4 image sizes)
@@ -512,12 +537,7 @@ class GridKMeans:
         # the 4×4 blocks in quadtree order: (I, J, i1, j1, ..., i_{L-1}, j_{L-1}) — a block's 16 children are consecutive
         self.r4, self.c4, qidx = _quadtree_index(self.ni, self.nj, _LEVELS)  # first row / column of each 4×4 block; its index
         n, S, Q, lo4, hi4, self.s1, self.ss = _leaf_stats(self.C, self.A, qidx, float(x0), float(y0), self.sx, self.sy)
-        sums = [(n, S, Q)]
-        for lev in range(1, _LEVELS):  # a parent's count and sums add its 16 children's (matmul: NumPy's sums over short axes are slow)
-            n, Q, S = n.reshape(-1, 16) @ _ONES16, Q.reshape(-1, 16) @ _ONES16, S.reshape(-1, 80) @ _SUM16x5
-            sums.append((n, S, Q))
-        nn, S, Q = (np.ascontiguousarray(np.concatenate([L[i] for L in sums[::-1]]), np.float64) for i in range(3))  # coarsest first
-        off = np.cumsum([0] + [len(L[0]) for L in sums[::-1]]).astype(np.int64)
+        nn, S, Q, off = _level_sums(n, S, Q, _LEVELS)  # every level's counts and sums, coarsest first
         lo, hi, mid, half = _block_boxes(lo4, hi4, nn, _LEVELS)  # (empty blocks: ±inf boxes, middle and half-size 0, never tested)
         self.levels = [dict(n=nn[a:b], S=S[a:b], Q=Q[a:b], lo=lo[a:b], hi=hi[a:b], size=4 << (2 * (_LEVELS - 1 - i)))
                        for i, (a, b) in enumerate(zip(off[:-1], off[1:]))]  # coarsest first (views)
