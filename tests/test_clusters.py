@@ -181,6 +181,21 @@ def test_block_bounds_contain_every_active_pixel():
         assert L['n'].sum() == st.mask.sum()
 
 
+def test_block_counts_and_sums_are_their_pixels():
+    "Every level's per-block count, feature sums and Σ |f|² (`_level_sums` adds a parent's 16 children) are those of the block's active pixels."
+    st = run_stages(synth((30, 50, 15, 1.0), (90, 20, 9, 0.7), shape=(101, 133)))
+    G = GridKMeans(st.colours, st.mask, *xy_scale(st.mask.shape))
+    X = G.points()[0][:-1]
+    rr, cc = np.nonzero(st.mask)
+    grid = np.empty((G.hp // 4, G.wp // 4), int); grid[G.r4 // 4, G.c4 // 4] = np.arange(len(G.r4))
+    for L in G.levels:
+        blk = grid[(rr - G.y0) // 4, (cc - G.x0) // 4] // ((L['size'] // 4) ** 2)
+        nb = len(L['n'])
+        assert np.array_equal(L['n'], np.bincount(blk, minlength=nb))  # counts exactly
+        S = np.stack([np.bincount(blk, X[:, d], minlength=nb) for d in range(5)], 1)
+        assert np.allclose(L['S'], S, rtol=1e-12, atol=1e-9) and np.allclose(L['Q'], np.bincount(blk, (X ** 2).sum(1), minlength=nb), rtol=1e-12, atol=1e-9)
+
+
 def test_farthest_is_the_brute_force_farthest():
     st = run_stages(TWO)
     G = GridKMeans(st.colours, st.mask, *xy_scale(st.mask.shape))
