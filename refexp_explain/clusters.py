@@ -295,6 +295,7 @@ def _filter_pass(c, # K×5 centres
     G, Ga, cst, dup = _pair_terms(c, cn)
     W[:] = 0.0; Sm[:] = 0.0
     nlev = len(off) - 1  # three (`_LEVELS`): the walk below is written out for them
+    if nlev != 3: raise ValueError("_filter_pass walks exactly three block levels")
     c0, c1, c2 = np.arange(K), np.empty(K, np.int64), np.empty(K, np.int64)  # each level's survivors
     cand = np.arange(K)
     x = np.empty(D)
