@@ -251,7 +251,7 @@ def _survivors(g, cand, nc, keep, c, cn, mid, half, G, Ga, cst, dup):
 
 @njit(cache=True, nogil=True, inline='always')  # (inlined: 1.5× faster inertia passes; inlining _pixels too made Lloyd's passes 1.8× slower)
 def _whole(g, b, lev, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab, want_inertia, e):
-    "Block g (number b of its level) belongs to k* whole: add its count and sums; returns its part of the inertia."
+    "Block g (number b of its level) belongs to k* whole: add its count and sums; returns the inertia so far, e, plus the block's part."
     D = c.shape[1]
     W[ks] += n[g]
     for q in range(D): Sm[ks, q] += S[g, q]
@@ -269,7 +269,7 @@ def _whole(g, b, lev, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab,
 
 @njit(cache=True, nogil=True)
 def _pixels(b, keep, nk, x, c, cn, r4, c4, A, C, x0, y0, sx, sy, W, Sm, lab, want_lab, want_inertia, e):
-    "A 4×4 block on a boundary: its active pixels one by one; returns their part of the inertia."
+    "A 4×4 block on a boundary: its active pixels one by one; returns the inertia so far, e, plus theirs (added pixel by pixel, in the order of the earlier walk)."
     D = c.shape[1]
     for rr in range(r4[b], r4[b] + 4):
         for cc in range(c4[b], c4[b] + 4):
