@@ -110,30 +110,58 @@ def upsample_cam(cells:torch.Tensor|np.ndarray, # h×w (or B×h×w) CAM at the l
                  size:tuple, # (H, W) of the image
                 )->np.ndarray: # H×W (or B×H×W) float32 in [0, 1]
     "Bilinear upsampling to the image size, then min–max to [0, 1]; a map with no contrast becomes all zeros."
-    c = torch.as_tensor(np.asarray(cells, np.float32) if isinstance(cells, np.ndarray) else cells.detach().float())
+    c = cells.detach().float().cpu().numpy() if isinstance(cells, torch.Tensor) else np.asarray(cells, np.float32)
     single = c.ndim == 2
     c = c[None] if single else c
-    up = F.interpolate(c[:, None], size=tuple(int(v) for v in size), mode='bilinear', align_corners=False)[:, 0]
-    out = _minmax01(np.ascontiguousarray(up.numpy(), np.float32))
+    if c.ndim != 3 or 0 in c.shape: raise ValueError(f"cells: expected an h×w or B×h×w map, got shape {c.shape}")
+    H, W = (int(v) for v in size)
+    if H < 1 or W < 1: raise ValueError(f"size: expected a positive (H, W), got {tuple(size)}")
+    out = _upsample01(np.ascontiguousarray(c, np.float32), H, W)
     return out[0] if single else out
 
-@njit(cache=True, nogil=True)
-def _minmax01(up): # B×H×W float32
-    "Each map min–max scaled to [0, 1] in float32, (v − min) / (max − min); all zeros where max − min ≤ 1e-5 · max(|max|, 1e-30) (no contrast: see the decisions above)."
-    out = np.zeros(up.shape, np.float32)
+@njit(cache=True, nogil=True, fastmath={'contract'})
+def _linear_taps(n_in, n_out):
+    "PyTorch's taps for `align_corners=False` linear resizing, in float32: per output index its two source indices and weights."
+    i0, i1 = np.empty(n_out, np.int64), np.empty(n_out, np.int64)
+    w0, w1 = np.empty(n_out, np.float32), np.empty(n_out, np.float32)
+    scale = np.float32(n_in) / np.float32(n_out)
+    for o in range(n_out):
+        if n_in == n_out: a, lam = o, np.float32(0.0)  # PyTorch copies
+        else:
+            r = scale * (np.float32(o) + np.float32(0.5)) - np.float32(0.5)  # the source coordinate (a fused multiply-add, as PyTorch's kernels compute it)
+            if r < 0: r = np.float32(0.0)
+            a = min(np.int64(r), n_in - 1)
+            lam = min(max(r - np.float32(a), np.float32(0.0)), np.float32(1.0))
+        i0[o], i1[o] = a, (a + 1 if a < n_in - 1 and n_in != n_out else a)
+        w0[o], w1[o] = np.float32(1.0) - lam, lam
+    return i0, i1, w0, w1
+
+@njit(cache=True, nogil=True, fastmath={'contract'})
+def _upsample01(cells, H, W): # B×h×w float32 → B×H×W float32 in [0, 1]
+    "Bilinear upsampling (PyTorch's `interpolate(mode='bilinear', align_corners=False)`: rows of columns, fused multiply-adds), then each map min–max scaled to [0, 1]: (v − min) / (max − min); all zeros where max − min ≤ 1e-5 · max(|max|, 1e-30) or a value is NaN (see the decisions above)."
+    B, h, w = cells.shape
+    y0, y1, wy0, wy1 = _linear_taps(h, H)
+    x0, x1, wx0, wx1 = _linear_taps(w, W)
+    out = np.empty((B, H, W), np.float32)
     tiny, floor = np.float32(1e-5), np.float32(1e-30)
-    for b in range(up.shape[0]):
-        lo, hi, nan = up[b, 0, 0], up[b, 0, 0], False
-        for i in range(up.shape[1]):
-            for j in range(up.shape[2]):
-                v = up[b, i, j]
+    rows = np.empty((h, W), np.float32)  # every source row resized to W first: the same products as per output pixel, h·W instead of 2·H·W
+    for b in range(B):
+        for r in range(h):
+            for j in range(W): rows[r, j] = cells[b, r, x0[j]] * wx0[j] + cells[b, r, x1[j]] * wx1[j]
+        lo, hi, nan = np.float32(np.inf), np.float32(-np.inf), False
+        for i in range(H):
+            ra, rb, va, vb = y0[i], y1[i], wy0[i], wy1[i]
+            for j in range(W):
+                v = rows[ra, j] * va + rows[rb, j] * vb
+                out[b, i, j] = v
                 if v < lo: lo = v
                 if v > hi: hi = v
                 if v != v: nan = True
         r = hi - lo
-        if nan or not r > tiny * max(abs(hi), floor): continue  # no contrast, or a NaN (PyTorch's min / max propagate it): all zeros
-        for i in range(up.shape[1]):
-            for j in range(up.shape[2]): out[b, i, j] = (up[b, i, j] - lo) / r
+        if nan or not r > tiny * max(abs(hi), floor):  # no contrast, or a NaN: all zeros
+            out[b] = 0.0; continue
+        for i in range(H):
+            for j in range(W): out[b, i, j] = (out[b, i, j] - lo) / r
     return out
 
 @contextmanager

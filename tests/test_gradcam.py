@@ -226,8 +226,8 @@ def test_backbone_choice_names_the_scorer_and_its_package(ds):
         assert A.shape == (1, 1280, 14, 14) and sum(p.numel() for p in s2.model.parameters()) != sum(p.numel() for p in s0.model.parameters())
 
 
-def test_upsample_minmax_is_the_tensor_expression_bit_for_bit():
-    "The compiled min–max gives the bits of PyTorch's (up − min) / (max − min), and zeros for a map without contrast (a constant 0.7 interpolates to 0.7 and 0.70000005)."
+def test_upsample_is_pytorchs_interpolate_and_minmax():
+    "The compiled upsampling and min–max give PyTorch's interpolate + (up − min) / (max − min) to the last bit or two (the bits themselves depend on PyTorch's code path and the CPU's fused multiply-add), and zeros for a map without contrast (a constant 0.7 interpolates to 0.7 and 0.70000005)."
     import torch.nn.functional as F
     def reference(c, size):
         up = F.interpolate(torch.as_tensor(c, dtype=torch.float32)[:, None], size=size, mode='bilinear', align_corners=False)[:, 0]
@@ -237,7 +237,13 @@ def test_upsample_minmax_is_the_tensor_expression_bit_for_bit():
     rng = np.random.default_rng(3)
     maps = np.stack([rng.random((14, 14)), rng.random((14, 14)) ** 4 * 1e-3, np.full((14, 14), 0.7), rng.random((14, 14)) * 1e-36]).astype(np.float32)
     maps[1, 5, 6] = np.nan  # a NaN anywhere: PyTorch's min / max propagate it, and the map becomes zeros
-    for size in ((480, 640), (37, 23)):
+    for size in ((480, 640), (37, 23), (14, 14), (20, 31)):
         out = upsample_cam(maps, size)
-        assert out.dtype == np.float32 and np.array_equal(out, reference(maps, size))
+        assert out.dtype == np.float32 and out.shape == (4, *size) and np.abs(out - reference(maps, size)).max() <= 3e-7
         assert not out[1].any() and not out[2].any() and not out[3].any() and out[0].min() == 0 and out[0].max() == 1
+
+
+def test_upsample_rejects_bad_shapes():
+    "An empty or 1-D map, or a size that is not positive, is a ValueError that names it (not a crash in the compiled kernel)."
+    for cells, size, word in [(np.zeros((0, 3)), (5, 5), 'cells'), (np.zeros(7), (5, 5), 'cells'), (np.ones((3, 3)), (0, 5), 'size')]:
+        with pytest.raises(ValueError, match=word): upsample_cam(cells, size)
