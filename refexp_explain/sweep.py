@@ -227,10 +227,6 @@ def _score_image(samples:list, cells:list, settings:list, k:int, threshold:float
             out.append(r)
     return out
 
-def _one_torch_thread():
-    "A worker thread's PyTorch calls (the maps' upsampling) on one intra-op thread: the setting is per thread, and PyTorch's pool of two, spinning after each call, took the other worker's core."
-    gradcam.torch.set_num_threads(1)
-
 def _records(samples:list, heatmaps:Heatmaps, settings:list, k:int, threshold:float, n_jobs, progress:bool,
              stale:Callable|None=None, memo:LabelMemo|None=None, threads:int=1, done:Callable|None=None)->list|None:
     "Records of every (setting, sample), sorted by setting then sample; None if `stale()` turned true meanwhile; `done(n, total)` after each image."
@@ -248,7 +244,7 @@ def _records(samples:list, heatmaps:Heatmaps, settings:list, k:int, threshold:fl
             yield from tqdm(Parallel(n_jobs=n_jobs, return_as='generator')(jobs), total=len(groups), desc='sweep', unit='image', disable=not progress, leave=False)
         elif threads <= 1: yield from (one(g) for g in groups)  # in this process: stale checks between images, a lasting memo
         else:
-            with ThreadPoolExecutor(threads, initializer=_one_torch_thread) as ex:  # the compiled kernels release the GIL, so threads share the work and the memo
+            with ThreadPoolExecutor(threads) as ex:  # the compiled kernels release the GIL, so threads share the work and the memo
                 yield from (f.result() for f in as_completed([ex.submit(one, g) for g in sorted(groups, key=len, reverse=True)]))  # (the longest first)
     for part in parts():
         if part is None or (stale is not None and stale()): return None  # (images not begun yet return at once: `one` checks stale first)

@@ -154,15 +154,6 @@ def test_dataset_table_over_threads_is_the_one_threads(cached):
     assert dataset_table(samples, hm, Params(kernel=9), memo=LabelMemo(), threads=2, stale=stale) is None
 
 
-def test_panel_threads_run_pytorch_on_one_thread_each():
-    "The panel's worker threads set PyTorch's intra-op threads to 1 for themselves (two threads with a spinning pool of two each fought over the cores); the caller's setting is untouched."
-    import threading, torch
-    from refexp_explain.sweep import _one_torch_thread
-    before, seen = torch.get_num_threads(), []
-    t = threading.Thread(target=lambda: (_one_torch_thread(), seen.append(torch.get_num_threads()))); t.start(); t.join()
-    assert seen == [1] and torch.get_num_threads() == before
-
-
 def test_dataset_table_reports_progress(cached):
     "done(n, total) after each image, in this thread and over worker processes: n rises to the number of samples."
     ds, images, hm = cached
