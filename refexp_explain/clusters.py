@@ -188,19 +188,16 @@ def _level_sums(n4, S4, Q4, # per 4×4 block (quadtree order): active pixels, fe
 @njit(cache=True, nogil=True)
 def _block_boxes(lo4, hi4, # per 4×4 block (quadtree order): min / max of each feature (empty blocks: +inf / −inf)
                  n, # active pixels per block, all levels, coarsest first
-                 levels, # block levels
+                 off, # each level's first index, coarsest first (levels + 1 offsets, from `_level_sums`)
                 ):
     "Every block's feature box, all levels coarsest first: (lo, hi) — a parent's box spans its 16 children's — and (middle, half-size), 0 for empty blocks."
-    nb, D = lo4.shape
-    sizes = np.empty(levels, np.int64)  # blocks per level, coarsest first
-    for lev in range(levels): sizes[lev] = nb // (1 << (4 * (levels - 1 - lev)))
-    tot = sizes.sum()
+    D, levels = lo4.shape[1], len(off) - 1
+    tot = off[levels]
     lo, hi = np.empty((tot, D)), np.empty((tot, D))
-    start = tot - nb
-    lo[start:], hi[start:] = lo4, hi4
+    lo[off[levels - 1]:], hi[off[levels - 1]:] = lo4, hi4
     for lev in range(levels - 2, -1, -1):  # a level from the one below it
-        child = start; start -= sizes[lev]
-        for b in range(sizes[lev]):
+        child, start = off[lev + 1], off[lev]
+        for b in range(off[lev + 1] - off[lev]):
             for q in range(D):
                 a, z = np.inf, -np.inf
                 for t in range(16):
@@ -296,7 +293,7 @@ def _filter_pass(c, # K×5 centres
     W[:] = 0.0; Sm[:] = 0.0
     nlev = len(off) - 1  # three (`_LEVELS`): the walk below is written out for them
     if nlev != 3: raise ValueError("_filter_pass walks exactly three block levels")
-    c0, c1, c2 = np.arange(K), np.empty(K, np.int64), np.empty(K, np.int64)  # each level's survivors
+    c0, c1, c2 = np.empty(K, np.int64), np.empty(K, np.int64), np.empty(K, np.int64)  # each level's survivors
     cand = np.arange(K)
     x = np.empty(D)
     inertia = 0.0
@@ -539,7 +536,7 @@ class GridKMeans:
         self.r4, self.c4, qidx = _quadtree_index(self.ni, self.nj, _LEVELS)  # first row / column of each 4×4 block; its index
         n, S, Q, lo4, hi4, self.s1, self.ss = _leaf_stats(self.C, self.A, qidx, float(x0), float(y0), self.sx, self.sy)
         nn, S, Q, off = _level_sums(n, S, Q, _LEVELS)  # every level's counts and sums, coarsest first
-        lo, hi, mid, half = _block_boxes(lo4, hi4, nn, _LEVELS)  # (empty blocks: ±inf boxes, middle and half-size 0, never tested)
+        lo, hi, mid, half = _block_boxes(lo4, hi4, nn, off)  # (empty blocks: ±inf boxes, middle and half-size 0, never tested)
         self.levels = [dict(n=nn[a:b], S=S[a:b], Q=Q[a:b], lo=lo[a:b], hi=hi[a:b], size=4 << (2 * (_LEVELS - 1 - i)))
                        for i, (a, b) in enumerate(zip(off[:-1], off[1:]))]  # coarsest first (views)
         self._grid = (nn, S, Q, mid, half, off, int(off[1]), self.r4, self.c4,

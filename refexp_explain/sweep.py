@@ -234,13 +234,13 @@ def _records(samples:list, heatmaps:Heatmaps, settings:list, k:int, threshold:fl
     if missing: raise ValueError(f"no heatmap for {len(missing)} samples (e.g. {missing[0]!r}): run cache_heatmaps on these images first")
     groups = _by_image(samples)
     order = {s.id: i for i, s in enumerate(samples)}
-    jobs = (delayed(_score_image)(g, [heatmaps.cells[s.id] for s in g], settings, k, threshold) for g in groups)
     recs = []
     def one(g):
         if stale is not None and stale(): return None
         return _score_image(g, [heatmaps.cells[s.id] for s in g], settings, k, threshold, memo)
     def parts():  # each image's records as it is done
         if not (n_jobs in (None, 1) and (stale is not None or memo is not None)):  # worker processes
+            jobs = (delayed(_score_image)(g, [heatmaps.cells[s.id] for s in g], settings, k, threshold) for g in groups)
             yield from tqdm(Parallel(n_jobs=n_jobs, return_as='generator')(jobs), total=len(groups), desc='sweep', unit='image', disable=not progress, leave=False)
         elif threads <= 1: yield from (one(g) for g in groups)  # in this process: stale checks between images, a lasting memo
         else:
