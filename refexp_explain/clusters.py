@@ -78,10 +78,13 @@ def kmeans_literal(W:np.ndarray, # H×W×5 feature image
     return km.labels_.reshape(W.shape[:2]).astype(np.int32)
 
 # %% ../nbs/03_clusters.ipynb #96823d3d
+_D = 5  # features per pixel (x, y, r, g, b): a constant, so numba unrolls the loops over them (Lloyd 9 % faster, inertia passes a third)
+
 @njit(cache=True, nogil=True)
 def _sqnorms(c):
     "Squared norm of each centre, and the index of the smallest (first of equals): the zero point's centre."
-    K, D = c.shape
+    if c.shape[1] != _D: raise ValueError("centres must have 5 features (x, y, r, g, b)")  # (every kernel starts here)
+    K, D = c.shape[0], _D
     cn = np.empty(K)
     for j in range(K):
         t = 0.0
@@ -104,14 +107,14 @@ def _nearest(x, c, cn, cand, nc):
     kb, bd = cand[0], np.inf
     for ii in range(nc):
         z = cand[ii]; d = cn[z]
-        for q in range(x.shape[0]): d -= 2.0 * x[q] * c[z, q]
+        for q in range(_D): d -= 2.0 * x[q] * c[z, q]
         if d < bd: bd, kb = d, z
     return kb
 
 @njit(cache=True, nogil=True)
 def _d2(x, c):
     d = 0.0
-    for q in range(x.shape[0]):
+    for q in range(_D):
         t = x[q] - c[q]; d += t * t
     return d
 
@@ -215,7 +218,7 @@ def _block_boxes(lo4, hi4, # per 4×4 block (quadtree order): min / max of each 
 @njit(cache=True, nogil=True)
 def _pair_terms(c, cn):
     "Per ordered pair (k, j) of centres: g = c_j − c_k, |g|, |c_k|² − |c_j|², and whether c_j = c_k (the box test's parts that do not depend on the box)."
-    K, D = c.shape
+    K, D = c.shape[0], _D
     G, Ga, cst, dup = np.empty((K, K, D)), np.empty((K, K, D)), np.empty((K, K)), np.empty((K, K), np.bool_)
     for k in range(K):
         for j in range(K):
@@ -229,7 +232,7 @@ def _pair_terms(c, cn):
 @njit(cache=True, nogil=True)
 def _survivors(g, cand, nc, keep, c, cn, mid, half, G, Ga, cst, dup):
     "Block g's candidates that may own one of its points: (k*, the centre nearest the block's middle; how many survive, written to keep — which may be cand itself)."
-    D = c.shape[1]
+    D = _D
     ks, bd = cand[0], np.inf  # the candidate nearest to the middle (by |c|² − 2 m·c, first of equals)
     for ii in range(nc):
         z = cand[ii]; d = cn[z]
@@ -249,7 +252,7 @@ def _survivors(g, cand, nc, keep, c, cn, mid, half, G, Ga, cst, dup):
 @njit(cache=True, nogil=True, inline='always')  # (inlined: 1.5× faster inertia passes; inlining _pixels too made Lloyd's passes 1.8× slower)
 def _whole(g, b, lev, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab, want_inertia, e):
     "Block g (number b of its level) belongs to k* whole: add its count and sums; returns the inertia so far, e, plus the block's part."
-    D = c.shape[1]
+    D = _D
     W[ks] += n[g]
     for q in range(D): Sm[ks, q] += S[g, q]
     if want_inertia:
@@ -267,7 +270,7 @@ def _whole(g, b, lev, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab,
 @njit(cache=True, nogil=True)
 def _pixels(b, keep, nk, x, c, cn, r4, c4, A, C, x0, y0, sx, sy, W, Sm, lab, want_lab, want_inertia, e):
     "A 4×4 block on a boundary: its active pixels one by one; returns the inertia so far, e, plus theirs (added pixel by pixel, in the order of the earlier walk)."
-    D = c.shape[1]
+    D = _D
     for rr in range(r4[b], r4[b] + 4):
         for cc in range(c4[b], c4[b] + 4):
             if not A[rr, cc]: continue
@@ -287,7 +290,7 @@ def _filter_pass(c, # K×5 centres
                  want_inertia=True, # also sum the inertia (Lloyd's steps do not need it: 0 is returned)
                 ):
     "One exact assignment step by the filtering algorithm (three block levels, walked depth first); returns (inertia, the zero point's cluster)."
-    K, D = c.shape
+    K, D = c.shape[0], _D
     cn, k0 = _sqnorms(c)
     G, Ga, cst, dup = _pair_terms(c, cn)
     W[:] = 0.0; Sm[:] = 0.0
@@ -324,7 +327,7 @@ def _farthest(c, # K×5 centres
               n, mid, half, off, r4, c4, A, C, x0, y0, sx, sy, # the grid's blocks and pixels
              ):
     "The m active pixels farthest from their nearest centre, farthest first, the first in block order among equals: (squared distances, features m×5, nearest centres). Only the 4×4 blocks whose bound allows one of them are read."
-    K, D = c.shape
+    K, D = c.shape[0], _D
     cn, _ = _sqnorms(c)
     allk = np.arange(K)
     g0, nb = off[len(off) - 2], len(r4)  # the 4×4 blocks are the grid's last level
@@ -429,7 +432,8 @@ def _lloyd_runs(init, # R×K×5 initial centres
                 n, S, Q, mid, half, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, # the grid
                ):
     "Lloyd's algorithm from each initial set: (final centres R×K×5, iterations R, the run whose final state each run shares)."
-    R, K, D = init.shape
+    if init.shape[2] != _D: raise ValueError("_lloyd_runs: centres must have 5 features (x, y, r, g, b)")
+    R, K, D = init.shape[0], init.shape[1], _D
     C_out, it_out = np.empty((R, K, D)), np.zeros(R, np.int64)
     conv, lead = np.zeros(R, np.bool_), np.arange(R)
     hist, hist_n = np.empty((R, max_iter + 1, K, D)), np.zeros(R, np.int64)  # each run's states
