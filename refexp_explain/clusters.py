@@ -272,14 +272,19 @@ def _whole(g, b, lev, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab,
     return e
 
 @njit(cache=True, nogil=True)
-def _pixels(b, keep, nk, x, c, cn, r4, c4, A, C, x0, y0, sx, sy, W, Sm, lab, want_lab, want_inertia, e):
+def _pixels(b, keep, nk, x, c, cn, G, cst, r4, c4, A, C, x0, y0, sx, sy, W, Sm, lab, want_lab, want_inertia, e):
     "A 4×4 block on a boundary: its active pixels one by one; returns the inertia so far, e, plus theirs (added pixel by pixel, in the order of the earlier walk)."
     D = _D
+    ka, kz = keep[0], keep[1]
     for rr in range(r4[b], r4[b] + 4):
         for cc in range(c4[b], c4[b] + 4):
             if not A[rr, cc]: continue
             _pixel(x, rr, cc, C, x0, y0, sx, sy)
-            kb = _nearest(x, c, cn, keep, nk)
+            if nk == 2:  # two candidates a < z: z is nearer iff d²(x, a) − d²(x, z) = |c_a|² − |c_z|² + 2 (c_z − c_a)·x > 0 (one dot product, not two)
+                f = cst[ka, kz]
+                for q in range(D): f += G[ka, kz, q] * x[q]
+                kb = kz if f > 0.0 else ka
+            else: kb = _nearest(x, c, cn, keep, nk)
             W[kb] += 1.0
             for q in range(D): Sm[kb, q] += x[q]
             if want_inertia: e += _d2(x, c[kb])
@@ -321,7 +326,7 @@ def _filter_pass(c, # K×5 centres
                 if n[g2] == 0: continue
                 ks, n2k = _survivors(g2, c1, n1k, c2, c, cn, mid, half, G, Ga, cst, dup)
                 if n2k == 1: inertia = _whole(g2, b2, 2, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab, want_inertia, inertia)
-                else: inertia = _pixels(b2, c2, n2k, x, c, cn, r4, c4, A, C, x0, y0, sx, sy, W, Sm, lab, want_lab, want_inertia, inertia)
+                else: inertia = _pixels(b2, c2, n2k, x, c, cn, G, cst, r4, c4, A, C, x0, y0, sx, sy, W, Sm, lab, want_lab, want_inertia, inertia)
     W[k0] += n0
     return inertia + n0 * cn[k0], k0
 
