@@ -137,8 +137,9 @@ class LabelMemo:
             if key in self._d: return
             self._d[key] = (v, nbytes); self._bytes += nbytes
             while self._bytes > self.max_bytes and len(self._d) > 1: self._bytes -= self._d.popitem(last=False)[1][1]
-    def put(self, key, labels:np.ndarray):
-        labels = labels.astype(np.uint8) if labels.size and labels.max() < 256 else labels  # K is small: a quarter of the memory
+    def put(self, key, labels:np.ndarray, k:int|None=None): # k: the number of clusters, if known (labels < k)
+        small = k <= 256 if k is not None else bool(labels.size and labels.max() < 256)
+        labels = labels.astype(np.uint8) if small else labels  # K is small: a quarter of the memory
         self._store(key, labels, labels.nbytes)
     def step(self, key, compute:Callable):
         "The stored result of a step, or `compute()` stored (results are treated as read-only)."
@@ -160,9 +161,10 @@ def staged(cam:np.ndarray, # H×W heatmap in [0, 1]
     def memoised(colours, mask, k, params, H_g):
         mk = (key, labels_key(params, k))
         labels = memo.get(mk)
-        if labels is None:
+        if labels is None:  # computed here: stored (as uint8 when K allows) and used as it is
             labels = cluster_labels(colours, mask, k, params, H_g)
-            memo.put(mk, labels)
+            memo.put(mk, labels, k)
+            return labels
         return labels.astype(np.int32)
     step = (lambda name, compute: memo.step((key, step_key(params, name)), compute)) if steps else None
     return run_stages(cam, params, image, memoised, step)
