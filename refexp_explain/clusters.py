@@ -125,9 +125,9 @@ def _leaf_stats(C, A, # padded crop: H×W×3 float32 colours, bool mask (sides m
                ):
     "Per 4×4 block: active pixel count, feature sums, Σ |f|², min / max of each feature over its active pixels; and Σ f, Σ f² (per feature) over all."
     nb = qidx.size
-    n, S, Q = np.zeros(nb), np.zeros((nb, 5)), np.zeros(nb)
-    lo, hi = np.full((nb, 5), np.inf), np.full((nb, 5), -np.inf)
-    s1, ss = np.zeros(5), np.zeros(5)
+    n, S, Q = np.zeros(nb), np.zeros((nb, _D)), np.zeros(nb)
+    lo, hi = np.full((nb, _D), np.inf), np.full((nb, _D), -np.inf)
+    s1, ss = np.zeros(_D), np.zeros(_D)
     x, bS, bl, bh = np.empty(_D), np.empty(_D), np.empty(_D), np.empty(_D)  # a pixel; its block's sums, minima, maxima so far
     for bi in range(qidx.shape[0]):
         for bj in range(qidx.shape[1]):
