@@ -15,8 +15,9 @@ import numpy as np
 from .data import ANNOTATIONS, DIFFICULTIES
 
 # %% auto #0
-__all__ = ['SHAPES', 'COLORS', 'SIZES', 'TEXTURES', 'DIFFICULTY_RULES', 'Obj', 'Scene', 'sample_scene', 'object_mask', 'render',
-           'denotation', 'phrase', 'referring_descriptions', 'captions', 'make_scene', 'make_dataset']
+__all__ = ['SHAPES', 'COLORS', 'SIZES', 'TEXTURES', 'DIFFICULTY_RULES', 'CF_ID_BASE', 'Obj', 'Scene', 'sample_scene',
+           'object_mask', 'render', 'denotation', 'phrase', 'referring_descriptions', 'captions', 'make_scene',
+           'without', 'make_dataset']
 
 # %% ../nbs/00a_synth.ipynb #bb7d5b93
 SHAPES = ('circle', 'square', 'triangle', 'diamond', 'star')  # shape names (the head noun of every expression)
@@ -267,14 +268,29 @@ def make_scene(seed:int, # dataset seed
                p_new_color:float=0.75, # see `sample_scene`
               )->tuple: # (image, objects with boxes, descriptions per object, captions)
     "One scene of a dataset, drawn from its own generator seeded by (seed, index)."
+    scene, img, objs, descs = _draw(seed, index, difficulty, width, height, p_new_color)
+    return img, objs, descs, captions(objs)
+
+def _draw(seed, index, difficulty, width, height, p_new_color):
+    "`make_scene`'s draw, with the `Scene` itself (to render it again without an object)."
     rng = np.random.default_rng([seed, index])
     for _ in range(50):  # redraw the rare scene where two identical objects cannot be told apart by position either
-        img, objs = render(sample_scene(rng, difficulty, width, height, p_new_color))
+        scene = sample_scene(rng, difficulty, width, height, p_new_color)
+        img, objs = render(scene)
         descs = [referring_descriptions(i, objs, rng) for i in range(len(objs))]
-        if all(descs): return img, objs, descs, captions(objs)
+        if all(descs): return scene, img, objs, descs
     raise ValueError(f"could not draw a describable {difficulty} scene for seed {seed}, image {index}")
 
+def without(scene:Scene, # a scene
+            j:int, # index of the object to leave out
+           )->Scene: # the same scene (background, other objects, drawing order) without object j
+    "The counterfactual scene: object j removed, everything else as it was."
+    if not 0 <= j < len(scene.objects): raise ValueError(f"without: object index {j} is not in 0..{len(scene.objects) - 1}")
+    return Scene(scene.width, scene.height, scene.background, scene.objects[:j] + scene.objects[j + 1:])
+
 # %% ../nbs/00a_synth.ipynb #0540e884
+CF_ID_BASE = 10_000_000  # COCO id of image k without its object j: CF_ID_BASE + 16·k + j (at most 6 objects an image)
+
 def make_dataset(folder, # output folder (created; an existing annotations.json there is overwritten)
                  n_images:int, # number of images
                  seed:int=0, # random seed: the same seed gives the same files
@@ -283,6 +299,7 @@ def make_dataset(folder, # output folder (created; an existing annotations.json 
                  p_new_color:float=0.75, # see `sample_scene`
                  expressions_as_captions:bool=True, # also write the referring expressions into captions.json
                  name:str=None, # dataset name (default: the folder's name)
+                 counterfactuals:bool=False, # also draw each image once without each of its objects, for contrastive captioner training
                 )->Path: # the folder
     "Generate `n_images` scenes into `folder` as a project dataset plus COCO-format captions."
     if not isinstance(n_images, int) or n_images < 1: raise ValueError(f"n_images: must be a positive integer, got {n_images!r}")
@@ -292,7 +309,8 @@ def make_dataset(folder, # output folder (created; an existing annotations.json 
     images, targets, cimages, canns = [], [], [], []
     for k in range(n_images):
         d = difficulties[k % len(difficulties)]
-        img, objs, descs, caps = make_scene(seed, k, d, width, height, p_new_color)
+        scene, img, objs, descs = _draw(seed, k, d, width, height, p_new_color)
+        caps = captions(objs)
         iid, file = f"synth_{k:05d}", f"images/synth_{k:05d}.png"
         cv2.imwrite(str(folder / file), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         images.append(dict(id=iid, file=file, width=width, height=height, difficulty=d, note=caps[0],
@@ -303,9 +321,14 @@ def make_dataset(folder, # output folder (created; an existing annotations.json 
                                 attributes=dict(color=o.color, size=o.size, texture=o.texture),
                                 uses_position=['position' in x or 'relation' in x for x in ds_]))
         cimages.append(dict(id=k, file_name=file, width=width, height=height))
-        texts = [(c, 'caption') for c in caps]
-        if expressions_as_captions: texts += [(phrase(x), 'expression') for ds_ in descs for x in ds_]
-        canns += [dict(id=len(canns) + n, image_id=k, caption=t, kind=kind) for n, (t, kind) in enumerate(texts)]
+        texts = [dict(caption=c, kind='caption') for c in caps]
+        if expressions_as_captions: texts += [dict(caption=phrase(x), kind='expression', object=j) for j, ds_ in enumerate(descs) for x in ds_]
+        canns += [dict(id=len(canns) + n, image_id=k, **t) for n, t in enumerate(texts)]
+        if counterfactuals:
+            for j in range(len(objs)):
+                cf = f"images/synth_{k:05d}_without_{j}.png"
+                cv2.imwrite(str(folder / cf), cv2.cvtColor(render(without(scene, j))[0], cv2.COLOR_RGB2BGR))
+                cimages.append(dict(id=CF_ID_BASE + 16 * k + j, file_name=cf, width=width, height=height, counterfactual_of=k, removed=j))
     meta = dict(name=name or folder.name, version=1, description=f"Procedural scenes from refexp_explain.synth (seed {seed}).",
                 box_format='[x1, y1, x2, y2] pixels, x2/y2 exclusive', difficulty_rules=DIFFICULTY_RULES)
     (folder / ANNOTATIONS).write_text(json.dumps({**meta, 'images': images, 'targets': targets}, indent=1))
