@@ -25,7 +25,8 @@ from .gradcam import torch_threads
 __all__ = ['PAD', 'START', 'END', 'UNK', 'SPECIALS', 'ENCODER', 'MEAN_RGB', 'STDDEV_RGB', 'ASSETS', 'tokenize', 'Vocab',
            'build_vocab', 'sentence_encoder', 'nearest_word', 'encode', 'preprocess', 'conv_features',
            'CaptionerConfig', 'CaptionHead', 'Captioner', 'weights_hash', 'save_checkpoint', 'load_head',
-           'read_coco_captions', 'encode_images', 'train_captioner', 'load_captioner', 'shipped_models']
+           'read_coco_captions', 'read_counterfactuals', 'encode_images', 'train_captioner', 'load_captioner',
+           'shipped_models']
 
 # %% ../nbs/07_captioner.ipynb #95f8830b
 PAD, START, END, UNK = '<pad>', '<start>', '<end>', '<unk>'
@@ -135,7 +136,7 @@ def preprocess(images:Sequence, # H×W×3 uint8 RGB arrays (or anything `load_im
 def conv_features(images:Sequence, # H×W×3 uint8 RGB images
                   size:int=224, # input side in pixels
                   device:str='cpu', # torch device
-                  batch_size:int=32, # images per forward pass
+                  batch_size:int=8, # images per forward pass (see `encode_images`)
                  )->torch.Tensor: # B×1280×(size/32)×(size/32), the Grad-CAM layer, on the CPU
     "The last conv map of the frozen EfficientNet-Lite0 (no graph)."
     net, out = _backbone(str(device)), []
@@ -381,18 +382,50 @@ def read_coco_captions(path, # a COCO-format captions JSON file
         caps[a['image_id']].append(a['caption'])
     if probs: raise ValueError(f"{len(probs)} problem(s) in the caption file:\n  " + '\n  '.join(probs[:20]))
     return [(files[k], caps[k]) for k in files if caps[k]]
+def read_counterfactuals(path, # a COCO-format captions JSON file with counterfactual images (`synth.make_dataset(..., counterfactuals=True)`)
+                         image_root=None, # folder the `file_name`s are relative to (default: the JSON's folder)
+                        )->list: # per captioned image, in `read_coco_captions`' order: (object index or None per caption, {object index: image path without it})
+    "Which object each caption refers to, and the image's counterfactuals (the scene without each object), for contrastive training."
+    path = Path(path)
+    raw = _read_json(path)
+    root = Path(image_root) if image_root is not None else path.parent
+    ids = [im['id'] for im in raw['images'] if 'counterfactual_of' not in im]
+    objects = {k: [] for k in ids}
+    for a in raw['annotations']:
+        if a['image_id'] in objects: objects[a['image_id']].append(a.get('object'))
+    without, probs = {k: {} for k in ids}, []
+    for i, im in enumerate(raw['images']):
+        if 'counterfactual_of' not in im: continue
+        k, j = im['counterfactual_of'], im.get('removed')
+        if k not in without or not isinstance(j, int): probs.append(f"{path}: images[{i}] (id {im['id']!r}): 'counterfactual_of' {k!r} is no image of the file, or 'removed' {j!r} is not an object index"); continue
+        p = root / im['file_name']
+        if not p.is_file(): probs.append(f"{path}: images[{i}] (id {im['id']!r}), field 'file_name': image file not found: {p}")
+        without[k][j] = p
+    if probs: raise ValueError(f"{len(probs)} problem(s) with the counterfactual images:\n  " + '\n  '.join(probs[:20]))
+    if not any(without.values()): raise ValueError(f"{path}: no counterfactual images (images with 'counterfactual_of' and 'removed'); make them with synth.make_dataset(..., counterfactuals=True), or train with contrast=0")
+    return [(objects[k], without[k]) for k in ids if objects[k]]
+
 
 # %% ../nbs/07_captioner.ipynb #0e95939f
 def encode_images(paths:Sequence, # image files (or arrays)
                   size:int=224, # encoder input side
                   device='cpu', # torch device
                   progress:bool=True, # tqdm bar
-                  batch_size:int=32, # images per forward pass
+                  batch_size:int=8, # images per forward pass (on 2 CPU threads at 320 px 8 took 39 ms an image, 32 took 86 ms: smaller batches stay in cache)
                  )->torch.Tensor: # N×1280×h×w float16 conv maps, on the CPU
     "The frozen encoder's conv maps of many images, in batches, stored as float16."
     out = [conv_features([load_image(p) for p in paths[i:i + batch_size]], size, device, batch_size).half()
            for i in tqdm(range(0, len(paths), batch_size), desc='encoding images', disable=not progress, leave=False)]
     return torch.cat(out) if out else torch.zeros(0, 1280, size // 32, size // 32, dtype=torch.half)
+
+def _contrast_pairs(info, offset:int=0):
+    "Per caption (in `_pairs`' order): None, or (index of its image without the target, [indices of the image without each other object]), into the list of counterfactual paths also returned."
+    paths, out = [], []
+    for objs, without in info:
+        first = {}
+        for j, p in sorted(without.items()): first[j] = offset + len(paths); paths.append(p)
+        for j in objs: out.append(None if j is None or j not in first else (first[j], [first[q] for q in sorted(first) if q != j]))
+    return out, paths
 
 def _pairs(items, vocab, max_len):
     "(image index, [START, w…], [w…, END]) for every caption of every item."
@@ -415,12 +448,33 @@ def _batches(pairs, batch_size, rng=None, window:int=32):
     for b in starts:
         sel = [pairs[j] for j in order[b:b + batch_size]]
         if rng is not None and len(sel) < 2: continue  # batch norm needs two items in training
-        yield torch.tensor([s[0] for s in sel]), _pad([s[1] for s in sel]), _pad([s[2] for s in sel])
+        yield torch.tensor([s[0] for s in sel]), _pad([s[1] for s in sel]), _pad([s[2] for s in sel]), order[b:b + batch_size]
+
+def _ce(logits, tout):
+    return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), tout.reshape(-1), ignore_index=0, reduction='sum'), int((tout > 0).sum())
 
 def _loss(head, feats, batch, device):
-    idx, tin, tout = batch
-    logits = head(feats[idx].to(device).float(), tin.to(device))
-    return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), tout.to(device).reshape(-1), ignore_index=0, reduction='sum'), int((tout > 0).sum())
+    idx, tin, tout = batch[:3]
+    return _ce(head(feats[idx].to(device).float(), tin.to(device)), tout.to(device))
+
+def _words_score(logits, tout, end):
+    "Teacher-forced Σ_t log p(w_t) of each row, END and PAD excluded: the scorer's score (`Captioner.score`)."
+    lp = F.log_softmax(logits, -1).gather(-1, tout[..., None])[..., 0]
+    return (lp * ((tout > 0) & (tout != end))).sum(1)
+
+def _contrast_loss(head, feats, cfeats, batch, cpairs, rng, margin, end, device):
+    "(language-model loss sum, words, contrastive loss mean or None) of one batch: one forward pass over its images and the counterfactuals of its expressions."
+    idx, tin, tout, pos = batch
+    sel = [(r, cpairs[p][0], cpairs[p][1][rng.integers(len(cpairs[p][1]))]) for r, p in enumerate(pos) if cpairs[p] is not None and cpairs[p][1]]
+    if len(sel) < 1: return (*_loss(head, feats, batch, device), None)
+    rows = torch.tensor([r for r, _, _ in sel])
+    a = torch.cat([feats[idx], cfeats[torch.tensor([t for _, t, _ in sel])], cfeats[torch.tensor([q for _, _, q in sel])]]).to(device).float()
+    logits = head(a, torch.cat([tin, tin[rows], tin[rows]]).to(device))  # (one batch: BatchNorm normalises all of them alike)
+    n, m, tout = len(idx), len(sel), tout.to(device)
+    l, k = _ce(logits[:n], tout)
+    s_t = _words_score(logits[n:n + m], tout[rows], end)  # the expression, its target removed
+    s_q = _words_score(logits[n + m:], tout[rows], end)  # the expression, another object removed instead
+    return l, k, F.softplus(margin - (s_q - s_t)).mean()
 
 @torch.no_grad()
 def _eval_loss(head, feats, pairs, device, batch_size=256):
@@ -447,6 +501,8 @@ def train_captioner(captions, # COCO-format captions JSON (training)
                     time_limit:float=None, # stop after the epoch that passes this many seconds (None: no limit)
                     cache_features:bool=False, # keep the encoder's maps in out_dir/features.pt (≈ 125 kB per image) for resuming
                     num_threads:int=None, # torch CPU threads during training (None: leave as is)
+                    contrast:float=0.0, # weight of the counterfactual contrastive loss (needs counterfactual images in `captions`; 0: plain NeuralTalk2 training)
+                    margin:float=1.0, # its margin in nats
                     **config, # CaptionerConfig fields (input_size, embed_dim, hidden_dim, …)
                    )->dict: # history: list of per-epoch dicts, timings, paths
     "Train a captioner head on COCO-format captions; resumable; the best model (by validation loss) is kept."
@@ -454,15 +510,18 @@ def train_captioner(captions, # COCO-format captions JSON (training)
     with torch_threads(num_threads): return _fit(**{k: v for k, v in locals().items() if k != 'num_threads'})
 
 def _fit(captions, out_dir, image_root, val_captions, val_fraction, epochs, batch_size, lr, weight_decay, min_count, seed,
-           resume, device, progress, time_limit, cache_features, config, t_start):
+           resume, device, progress, time_limit, cache_features, contrast, margin, config, t_start):
     device = torch.device(device or ('cuda' if torch.cuda.is_available() else 'cpu'))
     out = Path(out_dir); out.mkdir(parents=True, exist_ok=True)
+    if not (isinstance(contrast, (int, float)) and contrast >= 0): raise ValueError(f"contrast: expected a weight ≥ 0, got {contrast!r}")
     items = read_coco_captions(captions, image_root)
+    info = read_counterfactuals(captions, image_root) if contrast > 0 else [([None] * len(cs), {}) for _, cs in items]
     if val_captions is not None: val_items = read_coco_captions(val_captions, image_root)
     else:
         perm = np.random.default_rng(seed).permutation(len(items))
         n_val = max(1, int(round(len(items) * val_fraction))) if len(items) > 1 else 0
-        val_items, items = [items[i] for i in sorted(perm[:n_val])], [items[i] for i in sorted(perm[n_val:])]
+        val_items, items, info = [items[i] for i in sorted(perm[:n_val])], [items[i] for i in sorted(perm[n_val:])], [info[i] for i in sorted(perm[n_val:])]
+    cpairs, cpaths = _contrast_pairs(info, len(items) + len(val_items))
     state = None
     if resume and (out / 'last.pt').is_file():
         head, vocab = load_head(out, 'last.pt')
@@ -478,14 +537,15 @@ def _fit(captions, out_dir, image_root, val_captions, val_fraction, epochs, batc
     head.to(device)
     t0 = time.perf_counter()
     bar = dict(disable=not progress, leave=False)
-    fkey = dict(paths=[str(p) for p, _ in items + val_items], input_size=cfg.input_size, encoder=cfg.encoder)
+    fpaths = [p for p, _ in items + val_items] + cpaths  # the counterfactuals' maps after the images'
+    fkey = dict(paths=[str(p) for p in fpaths], input_size=cfg.input_size, encoder=cfg.encoder)
     fcache = out / 'features.pt'
     if cache_features and fcache.is_file() and json.loads((out / 'features.json').read_text()) == fkey:
         allf = torch.load(fcache, weights_only=True)
     else:
-        allf = encode_images([p for p, _ in items + val_items], cfg.input_size, device, progress)
+        allf = encode_images(fpaths, cfg.input_size, device, progress)
         if cache_features: torch.save(allf, fcache); (out / 'features.json').write_text(json.dumps(fkey))
-    feats, vfeats = allf[:len(items)], allf[len(items):]
+    feats, vfeats = allf[:len(items)], allf[len(items):len(items) + len(val_items)]
     t_enc = time.perf_counter() - t0
     pairs, vpairs = _pairs(items, vocab, cfg.max_len), _pairs(val_items, vocab, cfg.max_len)
     opt = torch.optim.Adam(head.parameters(), lr=lr, weight_decay=weight_decay)
@@ -497,22 +557,28 @@ def _fit(captions, out_dir, image_root, val_captions, val_fraction, epochs, batc
     best = min((h['val_loss'] for h in history), default=math.inf)
     save_checkpoint(out, head, vocab) if not (out / 'model.pt').is_file() else None
     for epoch in range(start_epoch, epochs):
-        te = time.perf_counter(); head.train(); tot, n = 0., 0
-        batches = list(_batches(pairs, batch_size, np.random.default_rng([seed, epoch])))
+        te = time.perf_counter(); head.train(); tot, n, ctot, cn = 0., 0, 0., 0
+        rng = np.random.default_rng([seed, epoch])
+        batches = list(_batches(pairs, batch_size, rng, window=1 if contrast > 0 else 32))  # (contrastive: no length buckets, see section 5)
         for b in (pb := tqdm(batches, desc=f'epoch {epoch + 1}/{epochs}', **bar)):
-            l, k = _loss(head, feats, b, device)
-            opt.zero_grad(); (l / k).backward()
+            if contrast > 0:
+                l, k, lc = _contrast_loss(head, allf, allf, b, cpairs, rng, margin, vocab.stoi[END], device)
+                loss = l / k + (contrast * lc if lc is not None else 0.)
+                if lc is not None: ctot += float(lc.detach()); cn += 1
+            else: l, k = _loss(head, feats, b, device); loss = l / k
+            opt.zero_grad(); loss.backward()
             nn.utils.clip_grad_norm_(head.parameters(), 5.0); opt.step()
             tot += float(l.detach()); n += k
             pb.set_postfix(loss=f"{tot / n:.3f}")
         rec = dict(epoch=epoch + 1, train_loss=tot / n, val_loss=_eval_loss(head, vfeats, vpairs, device) if vpairs else float('nan'),
                    seconds=time.perf_counter() - te)
+        if contrast > 0: rec['contrast_loss'] = ctot / max(cn, 1)
         history.append(rec)
         if not vpairs or rec['val_loss'] < best: best = rec['val_loss']; save_checkpoint(out, head, vocab)
         torch.save({'model': {k: v.cpu() for k, v in head.state_dict().items()}, 'optimizer': opt.state_dict(), 'epoch': epoch + 1,
                     'torch_rng': torch.get_rng_state()}, out / 'last.pt')
         (out / 'history.json').write_text(json.dumps(history, indent=1))
-        if progress: print(f"epoch {epoch + 1}: train loss {rec['train_loss']:.3f}, val loss {rec['val_loss']:.3f} ({rec['seconds']:.0f} s)")
+        if progress: print(f"epoch {epoch + 1}: train loss {rec['train_loss']:.3f}" + (f", contrast {rec['contrast_loss']:.3f}" if contrast > 0 else '') + f", val loss {rec['val_loss']:.3f} ({rec['seconds']:.0f} s)")
         if time_limit is not None and time.perf_counter() - t_start > time_limit: break
     return dict(history=history, encode_seconds=t_enc, total_seconds=time.perf_counter() - t_start,
                 n_train_images=len(items), n_val_images=len(val_items), n_train_captions=len(pairs), vocab_size=len(vocab), out_dir=out)

@@ -136,3 +136,43 @@ def test_shipped_model():
     assert size <= 20 * 2**20
     cap = load_captioner('synth', device='cpu')
     assert cap.name == 'captioner-synth' and cap.input_size == cap.cfg.input_size and len(cap.version) == 12
+
+
+def test_counterfactual_pairs_and_contrastive_training(tmp_path):
+    from refexp_explain.captioner import read_counterfactuals, _contrast_pairs, _words_score, _pad
+    d = make_dataset(tmp_path / 'syn', 12, seed=0, counterfactuals=True)
+    items, info = read_coco_captions(d / 'captions.json'), read_counterfactuals(d / 'captions.json')
+    assert len(items) == len(info) and all(len(o) == len(cs) for (_, cs), (o, _) in zip(items, info))
+    cpairs, paths = _contrast_pairs(info, offset=100)
+    caps = json.loads((d / 'captions.json').read_text())['annotations']
+    for a, cp in zip([a for a in caps if a['image_id'] in range(12)], cpairs):  # (annotations are written image by image)
+        if a['kind'] == 'caption': assert cp is None; continue
+        t, others = cp
+        assert paths[t - 100].name == f"synth_{a['image_id']:05d}_without_{a['object']}.png"
+        assert sorted(paths[q - 100].name for q in others) == sorted(
+            f"synth_{a['image_id']:05d}_without_{j}.png" for j in range(len(info[a['image_id']][1])) if j != a['object'])
+    kw = dict(val_fraction=0.25, batch_size=16, lr=5e-3, min_count=1, progress=False, input_size=64,
+              reduce_channels=4, embed_dim=32, hidden_dim=32, dropout=0.0, contrast=1.0)
+    full = train_captioner(d / 'captions.json', tmp_path / 'full', epochs=4, **kw)
+    h = full['history']
+    assert h[-1]['train_loss'] < h[0]['train_loss'] and h[-1]['contrast_loss'] < h[0]['contrast_loss']
+    train_captioner(d / 'captions.json', tmp_path / 'part', epochs=2, **kw)  # resumable as plain training is
+    res = train_captioner(d / 'captions.json', tmp_path / 'part', epochs=4, **kw)
+    assert np.allclose([r['contrast_loss'] for r in res['history']], [r['contrast_loss'] for r in h], rtol=1e-4)
+    # the training score is the scorer's score
+    cap = load_captioner(str(tmp_path / 'full'), device='cpu')
+    A = cap.features([d / 'images' / 'synth_00001.png'] * 2)
+    ex = ['the red circle', 'a blue square and a green star']
+    ids = [cap.encode(e) for e in ex]
+    st, en = cap.vocab.stoi[START], cap.vocab.stoi[END]
+    logits = cap.head.logits(A, _pad([[st] + s for s in ids]))
+    got = _words_score(logits, _pad([s + [en] for s in ids]), en)
+    assert torch.allclose(got, cap.score(A, ex), atol=1e-5)
+    # bad input names what is wrong
+    with pytest.raises(ValueError, match='contrast'): train_captioner(d / 'captions.json', tmp_path / 'x', epochs=1, **{**kw, 'contrast': -1})
+    plain = make_dataset(tmp_path / 'plain', 3, seed=0)
+    with pytest.raises(ValueError, match='no counterfactual images'): train_captioner(plain / 'captions.json', tmp_path / 'y', epochs=1, **kw)
+    raw = json.loads((d / 'captions.json').read_text())
+    raw['images'][-1]['counterfactual_of'] = 999
+    (d / 'bad.json').write_text(json.dumps(raw))
+    with pytest.raises(ValueError, match="counterfactual_of"): read_counterfactuals(d / 'bad.json')
