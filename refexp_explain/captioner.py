@@ -394,8 +394,10 @@ def read_counterfactuals(path, # a COCO-format captions JSON file with counterfa
     for a in raw['annotations']:
         if a['image_id'] in objects: objects[a['image_id']].append(a.get('object'))
     without, probs = {k: {} for k in ids}, []
+    captioned = {a['image_id'] for a in raw['annotations']}
     for i, im in enumerate(raw['images']):
         if 'counterfactual_of' not in im: continue
+        if im['id'] in captioned: probs.append(f"{path}: images[{i}] (id {im['id']!r}): a counterfactual image has captions (it would be trained on as an image of its own)"); continue
         k, j = im['counterfactual_of'], im.get('removed')
         if k not in without or not isinstance(j, int): probs.append(f"{path}: images[{i}] (id {im['id']!r}): 'counterfactual_of' {k!r} is no image of the file, or 'removed' {j!r} is not an object index"); continue
         p = root / im['file_name']

@@ -176,3 +176,7 @@ def test_counterfactual_pairs_and_contrastive_training(tmp_path):
     raw['images'][-1]['counterfactual_of'] = 999
     (d / 'bad.json').write_text(json.dumps(raw))
     with pytest.raises(ValueError, match="counterfactual_of"): read_counterfactuals(d / 'bad.json')
+    raw = json.loads((d / 'captions.json').read_text())
+    raw['annotations'].append({'id': 10**6, 'image_id': raw['images'][-1]['id'], 'caption': 'a red circle'})
+    (d / 'bad2.json').write_text(json.dumps(raw))
+    with pytest.raises(ValueError, match="counterfactual image has captions"): read_counterfactuals(d / 'bad2.json')
