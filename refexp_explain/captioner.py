@@ -387,6 +387,7 @@ def read_counterfactuals(path, # a COCO-format captions JSON file with counterfa
                         )->list: # per captioned image, in `read_coco_captions`' order: (object index or None per caption, {object index: image path without it})
     "Which object each caption refers to, and the image's counterfactuals (the scene without each object), for contrastive training."
     path = Path(path)
+    read_coco_captions(path, image_root)  # the file's COCO part is valid (every problem named) before its extension is read
     raw = _read_json(path)
     root = Path(image_root) if image_root is not None else path.parent
     ids = [im['id'] for im in raw['images'] if 'counterfactual_of' not in im]

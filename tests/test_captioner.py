@@ -180,3 +180,5 @@ def test_counterfactual_pairs_and_contrastive_training(tmp_path):
     raw['annotations'].append({'id': 10**6, 'image_id': raw['images'][-1]['id'], 'caption': 'a red circle'})
     (d / 'bad2.json').write_text(json.dumps(raw))
     with pytest.raises(ValueError, match="counterfactual image has captions"): read_counterfactuals(d / 'bad2.json')
+    (d / 'bad3.json').write_text(json.dumps({'images': [{'file_name': 'x.png'}], 'annotations': []}))
+    with pytest.raises(ValueError, match=r"images\[0\]"): read_counterfactuals(d / 'bad3.json')
