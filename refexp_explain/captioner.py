@@ -382,6 +382,7 @@ def read_coco_captions(path, # a COCO-format captions JSON file
         caps[a['image_id']].append(a['caption'])
     if probs: raise ValueError(f"{len(probs)} problem(s) in the caption file:\n  " + '\n  '.join(probs[:20]))
     return [(files[k], caps[k]) for k in files if caps[k]]
+
 def read_counterfactuals(path, # a COCO-format captions JSON file with counterfactual images (`synth.make_dataset(..., counterfactuals=True)`)
                          image_root=None, # folder the `file_name`s are relative to (default: the JSON's folder)
                         )->list: # per captioned image, in `read_coco_captions`' order: (object index or None per caption, {object index: image path without it})
