@@ -466,13 +466,13 @@ def _words_score(logits, tout, end):
     lp = F.log_softmax(logits, -1).gather(-1, tout[..., None])[..., 0]
     return (lp * ((tout > 0) & (tout != end))).sum(1)
 
-def _contrast_loss(head, feats, cfeats, batch, cpairs, rng, margin, end, device):
-    "(language-model loss sum, words, contrastive loss mean or None) of one batch: one forward pass over its images and the counterfactuals of its expressions."
+def _contrast_loss(head, feats, batch, cpairs, rng, margin, end, device):
+    "(language-model loss sum, words, contrastive loss mean or None) of one batch: one forward pass over its images and the counterfactuals of its expressions (`feats`: every map, the counterfactuals' included)."
     idx, tin, tout, pos = batch
     sel = [(r, cpairs[p][0], cpairs[p][1][rng.integers(len(cpairs[p][1]))]) for r, p in enumerate(pos) if cpairs[p] is not None and cpairs[p][1]]
     if len(sel) < 1: return (*_loss(head, feats, batch, device), None)
     rows = torch.tensor([r for r, _, _ in sel])
-    a = torch.cat([feats[idx], cfeats[torch.tensor([t for _, t, _ in sel])], cfeats[torch.tensor([q for _, _, q in sel])]]).to(device).float()
+    a = torch.cat([feats[idx], feats[torch.tensor([t for _, t, _ in sel])], feats[torch.tensor([q for _, _, q in sel])]]).to(device).float()
     logits = head(a, torch.cat([tin, tin[rows], tin[rows]]).to(device))  # (one batch: BatchNorm normalises all of them alike)
     n, m, tout = len(idx), len(sel), tout.to(device)
     l, k = _ce(logits[:n], tout)
@@ -566,7 +566,7 @@ def _fit(captions, out_dir, image_root, val_captions, val_fraction, epochs, batc
         batches = list(_batches(pairs, batch_size, rng, window=1 if contrast > 0 else 32))  # (contrastive: no length buckets, see section 5)
         for b in (pb := tqdm(batches, desc=f'epoch {epoch + 1}/{epochs}', **bar)):
             if contrast > 0:
-                l, k, lc = _contrast_loss(head, allf, allf, b, cpairs, rng, margin, vocab.stoi[END], device)
+                l, k, lc = _contrast_loss(head, allf, b, cpairs, rng, margin, vocab.stoi[END], device)
                 loss = l / k + (contrast * lc if lc is not None else 0.)
                 if lc is not None: ctot += float(lc.detach()); cn += 1
             else: l, k = _loss(head, feats, b, device); loss = l / k
