@@ -123,14 +123,25 @@ def _leaf_stats(C, A, # padded crop: H×W×3 float32 colours, bool mask (sides m
                 qidx, # (H/4)×(W/4): each 4×4 block's index in quadtree order
                 x0, y0, sx, sy, # the crop's offset in the image, the position scales
                ):
-    "Per 4×4 block: active pixel count, feature sums, Σ |f|², min / max of each feature over its active pixels; and Σ f, Σ f² (per feature) over all."
+    "Per 4×4 block: active pixel count, feature sums, Σ |f|², min / max of each feature over its active pixels; Σ f, Σ f² (per feature) over all; and the active pixels in block order (first pixel of each block, features, rows, columns)."
     nb = qidx.size
     n, S, Q = np.zeros(nb), np.zeros((nb, _D)), np.zeros(nb)
     lo, hi = np.full((nb, _D), np.inf), np.full((nb, _D), -np.inf)
     s1, ss = np.zeros(_D), np.zeros(_D)
+    start = np.zeros(nb + 1, np.int64)  # the active pixels of 4×4 block q (quadtree order) are X[start[q]:start[q + 1]]
+    for bi in range(qidx.shape[0]):
+        for bj in range(qidx.shape[1]):
+            m = 0
+            for rr in range(4 * bi, 4 * bi + 4):
+                for cc in range(4 * bj, 4 * bj + 4): m += A[rr, cc]
+            start[qidx[bi, bj] + 1] = m
+    for q in range(nb): start[q + 1] += start[q]
+    X, PR, PC = np.empty((start[nb], _D)), np.empty(start[nb], np.int32), np.empty(start[nb], np.int32)
     x, bS, bl, bh = np.empty(_D), np.empty(_D), np.empty(_D), np.empty(_D)  # a pixel; its block's sums, minima, maxima so far
     for bi in range(qidx.shape[0]):
         for bj in range(qidx.shape[1]):
+            q = qidx[bi, bj]; i = start[q]
+            if i == start[q + 1]: continue
             bn, bQ = 0.0, 0.0  # (a block's statistics are gathered in locals and stored once: 0.66 s → 0.44 s over the 336 maps' grids)
             for d in range(_D): bS[d], bl[d], bh[d] = 0.0, np.inf, -np.inf
             for rr in range(4 * bi, 4 * bi + 4):
@@ -141,11 +152,11 @@ def _leaf_stats(C, A, # padded crop: H×W×3 float32 colours, bool mask (sides m
                     for d in range(_D):
                         v = x[d]; bS[d] += v; s1[d] += v; ss[d] += v * v; bQ += v * v
                         bl[d] = min(bl[d], v); bh[d] = max(bh[d], v)
-            if bn > 0:
-                q = qidx[bi, bj]
-                n[q], Q[q] = bn, bQ
-                for d in range(_D): S[q, d], lo[q, d], hi[q, d] = bS[d], bl[d], bh[d]
-    return n, S, Q, lo, hi, s1, ss
+                        X[i, d] = v
+                    PR[i], PC[i] = rr, cc; i += 1
+            n[q], Q[q] = bn, bQ
+            for d in range(_D): S[q, d], lo[q, d], hi[q, d] = bS[d], bl[d], bh[d]
+    return n, S, Q, lo, hi, s1, ss, start, X, PR, PC
 
 @njit(cache=True, nogil=True)
 def _quadtree_index(ni, nj, # rows and columns of top blocks in the padded crop
@@ -233,28 +244,30 @@ def _pair_terms(c, cn):
             cst[k, j], dup[k, j] = cn[k] - cn[j], same
     return G, Ga, cst, dup
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline='always')  # (inlined, its arithmetic written out per feature: with _pixels', Lloyd's kernel 5.5 s → 4.0 s)
 def _survivors(g, cand, nc, keep, c, cn, mid, half, G, Ga, cst, dup):
     "Block g's candidates that may own one of its points: (k*, the centre nearest the block's middle; how many survive, written to keep — which may be cand itself)."
-    D = _D
+    m0, m1, m2, m3, m4 = mid[g, 0], mid[g, 1], mid[g, 2], mid[g, 3], mid[g, 4]  # (_D = 5 features)
     ks, bd = cand[0], np.inf  # the candidate nearest to the middle (by |c|² − 2 m·c, first of equals)
     for ii in range(nc):
-        z = cand[ii]; d = cn[z]
-        for q in range(D): d -= 2.0 * mid[g, q] * c[z, q]
+        z = cand[ii]
+        d = cn[z] - 2.0 * m0 * c[z, 0] - 2.0 * m1 * c[z, 1] - 2.0 * m2 * c[z, 2] - 2.0 * m3 * c[z, 3] - 2.0 * m4 * c[z, 4]
         if d < bd: bd, ks = d, z
+    h0, h1, h2, h3, h4 = half[g, 0], half[g, 1], half[g, 2], half[g, 3], half[g, 4]
     nk = 0  # the surviving candidates, compacted (ascending order kept)
     for ii in range(nc):
         z = cand[ii]
         if z != ks:
             if dup[ks, z]: continue  # a duplicate of k* (of higher index: it gets no points)
-            val = cst[ks, z]  # max over the box of d²(p, c_k*) − d²(p, c_z)
-            for q in range(D): val += G[ks, z, q] * mid[g, q] + Ga[ks, z, q] * half[g, q]
+            # max over the box of d²(p, c_k*) − d²(p, c_z), added up feature by feature in that order
+            val = (cst[ks, z] + (G[ks, z, 0] * m0 + Ga[ks, z, 0] * h0) + (G[ks, z, 1] * m1 + Ga[ks, z, 1] * h1)
+                   + (G[ks, z, 2] * m2 + Ga[ks, z, 2] * h2) + (G[ks, z, 3] * m3 + Ga[ks, z, 3] * h3) + (G[ks, z, 4] * m4 + Ga[ks, z, 4] * h4))
             if val < -1e-12: continue  # all of the box is nearer k*
         keep[nk] = z; nk += 1
     return ks, nk
 
-@njit(cache=True, nogil=True, inline='always')  # (inlined: 1.5× faster inertia passes; inlining _pixels too made Lloyd's passes 1.8× slower)
-def _whole(g, b, lev, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab, want_inertia, e):
+@njit(cache=True, nogil=True, inline='always')  # (inlined: 1.5× faster inertia passes)
+def _whole(g, b, lev, nlev, ks, c, cn, n, S, Q, start, PR, PC, W, Sm, lab, want_lab, want_inertia, e):
     "Block g (number b of its level) belongs to k* whole: add its count and sums; returns the inertia so far, e, plus the block's part."
     D = _D
     W[ks] += n[g]
@@ -264,36 +277,38 @@ def _whole(g, b, lev, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab,
         for q in range(D): sc += S[g, q] * c[ks, q]
         e += max(Q[g] - 2.0 * sc + n[g] * cn[ks], 0.0)  # Σ |p − c|² over the block's pixels
     if want_lab:
-        s = 4 << (2 * (nlev - 1 - lev))
-        f4 = b * (s // 4) * (s // 4)  # its first 4×4 block (quadtree order)
-        for rr in range(r4[f4], r4[f4] + s):
-            for cc in range(c4[f4], c4[f4] + s):
-                if A[rr, cc]: lab[rr, cc] = ks
+        s4 = 1 << (2 * (nlev - 1 - lev))  # its side in 4×4 blocks
+        f4 = b * s4 * s4  # its first 4×4 block (quadtree order): its pixels are those of 4×4 blocks f4 … f4 + s4² − 1
+        for i in range(start[f4], start[f4 + s4 * s4]): lab[PR[i], PC[i]] = ks
     return e
 
-@njit(cache=True, nogil=True)
-def _pixels(b, keep, nk, x, c, cn, G, cst, r4, c4, A, C, x0, y0, sx, sy, W, Sm, lab, want_lab, want_inertia, e):
-    "A 4×4 block on a boundary: its active pixels one by one; returns the inertia so far, e, plus theirs (added pixel by pixel, in the order of the earlier walk)."
-    D = _D
+@njit(cache=True, nogil=True)  # (not inlined: inlining it too made Lloyd's kernel slower, 4.1 s → 6.0 s)
+def _pixels(b, keep, nk, c, cn, G, cst, start, X, PR, PC, W, Sm, lab, want_lab, want_inertia, e):
+    "A 4×4 block on a boundary: its active pixels one by one; returns the inertia so far, e, plus theirs (added pixel by pixel, in block order)."
     ka, kz = keep[0], keep[1]
-    for rr in range(r4[b], r4[b] + 4):
-        for cc in range(c4[b], c4[b] + 4):
-            if not A[rr, cc]: continue
-            _pixel(x, rr, cc, C, x0, y0, sx, sy)
-            if nk == 2:  # two candidates a < z: z is nearer iff d²(x, a) − d²(x, z) = |c_a|² − |c_z|² + 2 (c_z − c_a)·x > 0 (one dot product, not two)
-                f = cst[ka, kz]
-                for q in range(D): f += G[ka, kz, q] * x[q]
-                kb = kz if f > 0.0 else ka
-            else: kb = _nearest(x, c, cn, keep, nk)
-            W[kb] += 1.0
-            for q in range(D): Sm[kb, q] += x[q]
-            if want_inertia: e += _d2(x, c[kb])
-            if want_lab: lab[rr, cc] = kb
+    f0, g0, g1, g2, g3, g4 = cst[ka, kz], G[ka, kz, 0], G[ka, kz, 1], G[ka, kz, 2], G[ka, kz, 3], G[ka, kz, 4]
+    for i in range(start[b], start[b + 1]):
+        x0, x1, x2, x3, x4 = X[i, 0], X[i, 1], X[i, 2], X[i, 3], X[i, 4]  # (_D = 5 features, written out: same sums in the same order)
+        if nk == 2:  # two candidates a < z: z is nearer iff d²(x, a) − d²(x, z) = |c_a|² − |c_z|² + 2 (c_z − c_a)·x > 0 (one dot product, not two)
+            f = f0 + g0 * x0 + g1 * x1 + g2 * x2 + g3 * x3 + g4 * x4
+            kb = kz if f > 0.0 else ka
+        else:  # nearest by |c|² − 2 x·c, the first of equals
+            kb, bd = keep[0], np.inf
+            for ii in range(nk):
+                z = keep[ii]
+                d = cn[z] - 2.0 * x0 * c[z, 0] - 2.0 * x1 * c[z, 1] - 2.0 * x2 * c[z, 2] - 2.0 * x3 * c[z, 3] - 2.0 * x4 * c[z, 4]
+                if d < bd: bd, kb = d, z
+        W[kb] += 1.0
+        Sm[kb, 0] += x0; Sm[kb, 1] += x1; Sm[kb, 2] += x2; Sm[kb, 3] += x3; Sm[kb, 4] += x4
+        if want_inertia:
+            t0, t1, t2, t3, t4 = x0 - c[kb, 0], x1 - c[kb, 1], x2 - c[kb, 2], x3 - c[kb, 3], x4 - c[kb, 4]
+            e += t0 * t0 + t1 * t1 + t2 * t2 + t3 * t3 + t4 * t4
+        if want_lab: lab[PR[i], PC[i]] = kb
     return e
 
 @njit(cache=True, nogil=True)
 def _filter_pass(c, # K×5 centres
-                 n, S, Q, mid, half, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, # the grid (`GridKMeans._grid`)
+                 n, S, Q, mid, half, off, nb0, start, X, PR, PC, n0, # the grid (`GridKMeans._grid`)
                  W, Sm, # out: K weights, K×5 feature sums (the zero point included)
                  lab, want_lab, # out: labels of the padded crop's active pixels, if want_lab
                  want_inertia=True, # also sum the inertia (Lloyd's steps do not need it: 0 is returned)
@@ -307,39 +322,38 @@ def _filter_pass(c, # K×5 centres
     if nlev != 3: raise ValueError("_filter_pass walks exactly three block levels")
     c0, c1, c2 = np.empty(K, np.int64), np.empty(K, np.int64), np.empty(K, np.int64)  # each level's survivors
     cand = np.arange(K)
-    x = np.empty(D)
     inertia = 0.0
     for b0 in range(nb0):
         g0 = off[0] + b0
         if n[g0] == 0: continue
         ks, n0k = _survivors(g0, cand, K, c0, c, cn, mid, half, G, Ga, cst, dup)
         if n0k == 1:
-            inertia = _whole(g0, b0, 0, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab, want_inertia, inertia); continue
+            inertia = _whole(g0, b0, 0, nlev, ks, c, cn, n, S, Q, start, PR, PC, W, Sm, lab, want_lab, want_inertia, inertia); continue
         for t1 in range(16):
             b1 = b0 * 16 + t1; g1 = off[1] + b1
             if n[g1] == 0: continue
             ks, n1k = _survivors(g1, c0, n0k, c1, c, cn, mid, half, G, Ga, cst, dup)
             if n1k == 1:
-                inertia = _whole(g1, b1, 1, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab, want_inertia, inertia); continue
+                inertia = _whole(g1, b1, 1, nlev, ks, c, cn, n, S, Q, start, PR, PC, W, Sm, lab, want_lab, want_inertia, inertia); continue
             for t2 in range(16):
                 b2 = b1 * 16 + t2; g2 = off[2] + b2
                 if n[g2] == 0: continue
                 ks, n2k = _survivors(g2, c1, n1k, c2, c, cn, mid, half, G, Ga, cst, dup)
-                if n2k == 1: inertia = _whole(g2, b2, 2, nlev, ks, c, cn, n, S, Q, r4, c4, A, W, Sm, lab, want_lab, want_inertia, inertia)
-                else: inertia = _pixels(b2, c2, n2k, x, c, cn, G, cst, r4, c4, A, C, x0, y0, sx, sy, W, Sm, lab, want_lab, want_inertia, inertia)
+                if n2k == 1: inertia = _whole(g2, b2, 2, nlev, ks, c, cn, n, S, Q, start, PR, PC, W, Sm, lab, want_lab, want_inertia, inertia)
+                else: inertia = _pixels(b2, c2, n2k, c, cn, G, cst, start, X, PR, PC, W, Sm, lab, want_lab, want_inertia, inertia)
     W[k0] += n0
     return inertia + n0 * cn[k0], k0
 
 @njit(cache=True, nogil=True)
 def _farthest(c, # K×5 centres
               m, # how many points
-              n, mid, half, off, r4, c4, A, C, x0, y0, sx, sy, # the grid's blocks and pixels
+              n, mid, half, off, start, X, # the grid's blocks and pixels
              ):
     "The m active pixels farthest from their nearest centre, farthest first, the first in block order among equals: (squared distances, features m×5, nearest centres). Only the 4×4 blocks whose bound allows one of them are read."
     K, D = c.shape[0], _D
     cn, _ = _sqnorms(c)
     allk = np.arange(K)
-    g0, nb = off[len(off) - 2], len(r4)  # the 4×4 blocks are the grid's last level
+    g0, nb = off[len(off) - 2], len(start) - 1  # the 4×4 blocks are the grid's last level
     ub = np.full(nb, -1.0)  # per block: an upper bound of its pixels' squared distance to their nearest centre (empty: −1)
     for b in range(nb):
         g = g0 + b
@@ -351,7 +365,6 @@ def _farthest(c, # K×5 centres
                 e = abs(mid[g, q] - c[k, q]) + half[g, q]; t += e * e
             if t < best: best = t
         ub[b] = best * (1.0 + 1e-9) + 1e-12  # (a margin for rounding)
-    x = np.empty(D)
     # a lower bound of the m-th largest distance: the m-th largest among the pixels of the m blocks of largest bound
     ub2, d_m, seen = ub.copy(), -np.inf, np.empty(0)
     top = np.empty(m, np.int64); nt = 0
@@ -367,46 +380,40 @@ def _farthest(c, # K×5 centres
         seen = np.empty(cnt); i2 = 0
         for i in range(nt):
             b = top[i]
-            for rr in range(r4[b], r4[b] + 4):
-                for cc in range(c4[b], c4[b] + 4):
-                    if not A[rr, cc]: continue
-                    _pixel(x, rr, cc, C, x0, y0, sx, sy)
-                    seen[i2] = _d2(x, c[_nearest(x, c, cn, allk, K)]); i2 += 1
+            for j in range(start[b], start[b + 1]):
+                seen[i2] = _d2(X[j], c[_nearest(X[j], c, cn, allk, K)]); i2 += 1
         d_m = np.sort(seen)[cnt - m]
     # every pixel of the m farthest is in a block whose bound reaches d_m: read those blocks, in block order
     npx = 0
     for b in range(nb):
         if ub[b] >= d_m: npx += int(n[g0 + b])
-    dist = np.empty(npx); near = np.empty(npx, np.int64); pos = np.empty((npx, 2), np.int64)
+    dist = np.empty(npx); near = np.empty(npx, np.int64); pos = np.empty(npx, np.int64)
     i = 0
     for b in range(nb):  # block order
         if ub[b] < d_m: continue
-        for rr in range(r4[b], r4[b] + 4):
-            for cc in range(c4[b], c4[b] + 4):
-                if not A[rr, cc]: continue
-                _pixel(x, rr, cc, C, x0, y0, sx, sy)
-                k = _nearest(x, c, cn, allk, K)
-                dist[i], near[i], pos[i, 0], pos[i, 1] = _d2(x, c[k]), k, rr, cc; i += 1
+        for j in range(start[b], start[b + 1]):
+            k = _nearest(X[j], c, cn, allk, K)
+            dist[i], near[i], pos[i] = _d2(X[j], c[k]), k, j; i += 1
     m = min(m, npx)
-    D_, X, L = np.empty(m), np.empty((m, D)), np.empty(m, np.int64)
+    D_, F, L = np.empty(m), np.empty((m, D)), np.empty(m, np.int64)
     for p in range(m):  # m is the number of empty clusters: a few passes beat a sort
         ib = 0
         for j in range(npx):
             if dist[j] > dist[ib]: ib = j
         D_[p], L[p] = dist[ib], near[ib]
-        _pixel(x, pos[ib, 0], pos[ib, 1], C, x0, y0, sx, sy); X[p] = x
+        F[p] = X[pos[ib]]
         dist[ib] = -1.0
-    return D_, X, L
+    return D_, F, L
 
 @njit(cache=True, nogil=True)
-def _relocate_empty(c, W, Sm, n, mid, half, off, r4, c4, A, C, x0, y0, sx, sy, n0):
+def _relocate_empty(c, W, Sm, n, mid, half, off, start, X, n0):
     "scikit-learn's rule for empty clusters (in place on W, Sm): each takes one of the points farthest from their centres."
     K = c.shape[0]
     ne = 0
     for j in range(K):
         if W[j] == 0: ne += 1
     cn, k0 = _sqnorms(c)
-    D_, X, L = _farthest(c, ne, n, mid, half, off, r4, c4, A, C, x0, y0, sx, sy)
+    D_, F, L = _farthest(c, ne, n, mid, half, off, start, X)
     pi, zeros_left = 0, n0
     for e in range(K):
         if W[e] != 0: continue
@@ -415,7 +422,7 @@ def _relocate_empty(c, W, Sm, n, mid, half, off, r4, c4, A, C, x0, y0, sx, sy, n
             W[k0] -= 1; Sm[e] = 0.0; W[e] = 1
         elif pi < len(D_):
             k = L[pi]
-            for q in range(c.shape[1]): Sm[k, q] -= X[pi, q]; Sm[e, q] = X[pi, q]
+            for q in range(c.shape[1]): Sm[k, q] -= F[pi, q]; Sm[e, q] = F[pi, q]
             W[k] -= 1; W[e] = 1; pi += 1
 
 @njit(cache=True, nogil=True)
@@ -438,7 +445,7 @@ def _match(a, b, atol, match):
 def _lloyd_runs(init, # R×K×5 initial centres
                 max_iter, tol_abs, # scikit-learn's stopping rule (tol_abs: the absolute tolerance)
                 atol, # centres closer than this (per coordinate) are the same state
-                n, S, Q, mid, half, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, # the grid
+                n, S, Q, mid, half, off, nb0, start, X, PR, PC, n0, # the grid
                ):
     "Lloyd's algorithm from each initial set: (final centres R×K×5, iterations R, the run whose final state each run shares)."
     if init.shape[2] != _D: raise ValueError("_lloyd_runs: centres must have 5 features (x, y, r, g, b)")
@@ -469,10 +476,10 @@ def _lloyd_runs(init, # R×K×5 initial centres
                 if followed: break
             if followed or t == max_iter: break
             hist[r, t] = c; hist_n[r] = t + 1
-            _filter_pass(c, n, S, Q, mid, half, off, nb0, r4, c4, A, C, x0, y0, sx, sy, n0, W, Sm, nolab, False, False)
+            _filter_pass(c, n, S, Q, mid, half, off, nb0, start, X, PR, PC, n0, W, Sm, nolab, False, False)
             for j in range(K):
                 if W[j] == 0:
-                    _relocate_empty(c, W, Sm, n, mid, half, off, r4, c4, A, C, x0, y0, sx, sy, n0); last_reloc[r] = t; break
+                    _relocate_empty(c, W, Sm, n, mid, half, off, start, X, n0); last_reloc[r] = t; break
             shift = 0.0
             for j in range(K):  # the mean; a cluster left without weight keeps its (zero) sum, as scikit-learn's _average_centers does
                 for q in range(D):
@@ -546,14 +553,13 @@ class GridKMeans:
         self.A = np.zeros((hp, wp), bool); self.A[:hc, :wc] = mask[y0:y1, x0:x1]
         # the 4×4 blocks in quadtree order: (I, J, i1, j1, ..., i_{L-1}, j_{L-1}) — a block's 16 children are consecutive
         self.r4, self.c4, qidx = _quadtree_index(self.ni, self.nj, _LEVELS)  # first row / column of each 4×4 block; its index
-        n, S, Q, lo4, hi4, self.s1, self.ss = _leaf_stats(self.C, self.A, qidx, float(x0), float(y0), self.sx, self.sy)
+        n, S, Q, lo4, hi4, self.s1, self.ss, start, self.X, self.PR, self.PC = _leaf_stats(self.C, self.A, qidx, float(x0), float(y0), self.sx, self.sy)
         self.N, self.n0 = h * w, h * w - int(n.sum())  # all pixels; inactive ones = the zero point's weight (n: whole numbers, summed exactly)
         nn, S, Q, off = _level_sums(n, S, Q, _LEVELS)  # every level's counts and sums, coarsest first
         lo, hi, mid, half = _block_boxes(lo4, hi4, nn, off)  # (empty blocks: ±inf boxes, middle and half-size 0, never tested)
         self.levels = [dict(n=nn[a:b], S=S[a:b], Q=Q[a:b], lo=lo[a:b], hi=hi[a:b], size=4 << (2 * (_LEVELS - 1 - i)))
                        for i, (a, b) in enumerate(zip(off[:-1], off[1:]))]  # coarsest first (views)
-        self._grid = (nn, S, Q, mid, half, off, int(off[1]), self.r4, self.c4,
-                      self.A, self.C, float(x0), float(y0), self.sx, self.sy, float(self.n0))  # what the kernels take
+        self._grid = (nn, S, Q, mid, half, off, int(off[1]), start, self.X, self.PR, self.PC, float(self.n0))  # what the kernels take
 
     @property
     def n_points(self)->int: return int(self.mask_img.sum()) + int(self.n0 > 0)  # distinct feature vectors
@@ -581,7 +587,7 @@ class GridKMeans:
                 )->tuple: # (m×5 features, m nearest centres): the m points farthest from their nearest centre, farthest first
         "The points farthest from their nearest centre, the zero point first among equals (the candidates of scikit-learn's empty-cluster rule)."
         c = np.ascontiguousarray(centres, np.float64)
-        D, X, L = _farthest(c, m, *self._grid[:1], *self._grid[3:6], *self._grid[7:15])
+        D, X, L = _farthest(c, m, *self._grid[:1], *self._grid[3:6], *self._grid[7:9])
         if self.n0:  # the zero point, at |c_k0|² from its centre
             cn = (c ** 2).sum(1)
             D, X, L = np.concatenate([[cn.min()], D]), np.concatenate([np.zeros((1, 5)), X]), np.concatenate([[cn.argmin()], L])

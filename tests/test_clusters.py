@@ -224,7 +224,7 @@ def test_farthest_reads_only_blocks_that_can_hold_them_and_keeps_the_tie_order()
         c = X[rng.choice(len(X), 5, replace=False)]
         d = ((X[:, None] - c[None]) ** 2).sum(-1).min(1)
         for m in (1, 3, 6):
-            D, F, _ = _farthest(c, m, *G._grid[:1], *G._grid[3:6], *G._grid[7:15])  # the kernel (G.farthest adds the zero point)
+            D, F, _ = _farthest(c, m, *G._grid[:1], *G._grid[3:6], *G._grid[7:9])  # the kernel (G.farthest adds the zero point)
             top = np.argsort(-d, kind='stable')[:m]
             assert np.allclose(D, d[top], atol=1e-12, rtol=0) and np.array_equal(F, X[top])
 
