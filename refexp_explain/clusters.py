@@ -119,11 +119,12 @@ def _d2(x, c):
     return d
 
 @njit(cache=True, nogil=True)
-def _leaf_stats(C, A, # padded crop: H×W×3 float32 colours, bool mask (sides multiples of 4)
-                qidx, # (H/4)×(W/4): each 4×4 block's index in quadtree order
-                x0, y0, sx, sy, # the crop's offset in the image, the position scales
+def _leaf_stats(C, A, # H×W×3 float32 colours, bool H×W mask of the whole image
+                y0, x0, hc, wc, # the active pixels' bounding box: first row and column, height and width
+                qidx, # (hp/4)×(wp/4): each 4×4 block's index in quadtree order, over the box padded to whole top blocks
+                sx, sy, # the position scales
                ):
-    "Per 4×4 block: active pixel count, feature sums, Σ |f|², min / max of each feature over its active pixels; Σ f, Σ f² (per feature) over all; and the active pixels in block order (first pixel of each block, features, rows, columns)."
+    "Per 4×4 block: active pixel count, feature sums, Σ |f|², min / max of each feature over its active pixels; Σ f, Σ f² (per feature) over all; and the active pixels in block order (first pixel of each block, features, rows, columns in the box)."
     nb = qidx.size
     n, S, Q = np.zeros(nb), np.zeros((nb, _D)), np.zeros(nb)
     lo, hi = np.full((nb, _D), np.inf), np.full((nb, _D), -np.inf)
@@ -132,30 +133,43 @@ def _leaf_stats(C, A, # padded crop: H×W×3 float32 colours, bool mask (sides m
     for bi in range(qidx.shape[0]):
         for bj in range(qidx.shape[1]):
             m = 0
-            for rr in range(4 * bi, 4 * bi + 4):
-                for cc in range(4 * bj, 4 * bj + 4): m += A[rr, cc]
+            for rr in range(4 * bi, min(4 * bi + 4, hc)):  # (rows and columns past the box are padding: inactive)
+                for cc in range(4 * bj, min(4 * bj + 4, wc)): m += A[y0 + rr, x0 + cc]
             start[qidx[bi, bj] + 1] = m
     for q in range(nb): start[q + 1] += start[q]
     X, PR, PC = np.empty((start[nb], _D)), np.empty(start[nb], np.int32), np.empty(start[nb], np.int32)
-    x, bS, bl, bh = np.empty(_D), np.empty(_D), np.empty(_D), np.empty(_D)  # a pixel; its block's sums, minima, maxima so far
+    a0 = a1 = a2 = a3 = a4 = 0.0  # Σ f over all active pixels, per feature
+    e0 = e1 = e2 = e3 = e4 = 0.0  # Σ f²
     for bi in range(qidx.shape[0]):
         for bj in range(qidx.shape[1]):
             q = qidx[bi, bj]; i = start[q]
             if i == start[q + 1]: continue
-            bn, bQ = 0.0, 0.0  # (a block's statistics are gathered in locals and stored once: 0.66 s → 0.44 s over the 336 maps' grids)
-            for d in range(_D): bS[d], bl[d], bh[d] = 0.0, np.inf, -np.inf
-            for rr in range(4 * bi, 4 * bi + 4):
-                for cc in range(4 * bj, 4 * bj + 4):
-                    if not A[rr, cc]: continue
-                    _pixel(x, rr, cc, C, x0, y0, sx, sy)
+            # a block's statistics are gathered in locals, feature by feature, and stored once (_D = 5 features, written out:
+            # the same sums in the same order as a loop over them, 0.50 s → 0.43 s over the 336 maps' grids)
+            bn, bQ = 0.0, 0.0
+            b0 = b1 = b2 = b3 = b4 = 0.0
+            l0 = l1 = l2 = l3 = l4 = np.inf
+            h0 = h1 = h2 = h3 = h4 = -np.inf
+            for rr in range(4 * bi, min(4 * bi + 4, hc)):
+                v1 = (rr + y0) * sy
+                for cc in range(4 * bj, min(4 * bj + 4, wc)):
+                    if not A[y0 + rr, x0 + cc]: continue
+                    v0 = (cc + x0) * sx
+                    v2, v3, v4 = np.float64(C[y0 + rr, x0 + cc, 0]), np.float64(C[y0 + rr, x0 + cc, 1]), np.float64(C[y0 + rr, x0 + cc, 2])
                     bn += 1.0
-                    for d in range(_D):
-                        v = x[d]; bS[d] += v; s1[d] += v; ss[d] += v * v; bQ += v * v
-                        bl[d] = min(bl[d], v); bh[d] = max(bh[d], v)
-                        X[i, d] = v
+                    b0 += v0; a0 += v0; e0 += v0 * v0; bQ += v0 * v0; l0 = min(l0, v0); h0 = max(h0, v0)
+                    b1 += v1; a1 += v1; e1 += v1 * v1; bQ += v1 * v1; l1 = min(l1, v1); h1 = max(h1, v1)
+                    b2 += v2; a2 += v2; e2 += v2 * v2; bQ += v2 * v2; l2 = min(l2, v2); h2 = max(h2, v2)
+                    b3 += v3; a3 += v3; e3 += v3 * v3; bQ += v3 * v3; l3 = min(l3, v3); h3 = max(h3, v3)
+                    b4 += v4; a4 += v4; e4 += v4 * v4; bQ += v4 * v4; l4 = min(l4, v4); h4 = max(h4, v4)
+                    X[i, 0], X[i, 1], X[i, 2], X[i, 3], X[i, 4] = v0, v1, v2, v3, v4
                     PR[i], PC[i] = rr, cc; i += 1
             n[q], Q[q] = bn, bQ
-            for d in range(_D): S[q, d], lo[q, d], hi[q, d] = bS[d], bl[d], bh[d]
+            S[q, 0], S[q, 1], S[q, 2], S[q, 3], S[q, 4] = b0, b1, b2, b3, b4
+            lo[q, 0], lo[q, 1], lo[q, 2], lo[q, 3], lo[q, 4] = l0, l1, l2, l3, l4
+            hi[q, 0], hi[q, 1], hi[q, 2], hi[q, 3], hi[q, 4] = h0, h1, h2, h3, h4
+    s1[0], s1[1], s1[2], s1[3], s1[4] = a0, a1, a2, a3, a4
+    ss[0], ss[1], ss[2], ss[3], ss[4] = e0, e1, e2, e3, e4
     return n, S, Q, lo, hi, s1, ss, start, X, PR, PC
 
 @njit(cache=True, nogil=True)
@@ -549,11 +563,11 @@ class GridKMeans:
         self.y0, self.x0, self.hc, self.wc = int(y0), int(x0), hc, wc
         self.ni, self.nj = hp // B, wp // B
         self.colours_img, self.mask_img = colours, mask
-        self.C = np.zeros((hp, wp, 3), np.float32); self.C[:hc, :wc] = colours[y0:y1, x0:x1]  # padded crop, image order
-        self.A = np.zeros((hp, wp), bool); self.A[:hc, :wc] = mask[y0:y1, x0:x1]
         # the 4×4 blocks in quadtree order: (I, J, i1, j1, ..., i_{L-1}, j_{L-1}) — a block's 16 children are consecutive
         self.r4, self.c4, qidx = _quadtree_index(self.ni, self.nj, _LEVELS)  # first row / column of each 4×4 block; its index
-        n, S, Q, lo4, hi4, self.s1, self.ss, start, self.X, self.PR, self.PC = _leaf_stats(self.C, self.A, qidx, float(x0), float(y0), self.sx, self.sy)
+        # (read from the image's own arrays: a padded copy of the box cost 0.19 s over the 336 maps' grids)
+        n, S, Q, lo4, hi4, self.s1, self.ss, start, self.X, self.PR, self.PC = _leaf_stats(
+            np.ascontiguousarray(colours, np.float32), np.ascontiguousarray(mask, bool), self.y0, self.x0, hc, wc, qidx, self.sx, self.sy)
         self.N, self.n0 = h * w, h * w - int(n.sum())  # all pixels; inactive ones = the zero point's weight (n: whole numbers, summed exactly)
         nn, S, Q, off = _level_sums(n, S, Q, _LEVELS)  # every level's counts and sums, coarsest first
         lo, hi, mid, half = _block_boxes(lo4, hi4, nn, off)  # (empty blocks: ±inf boxes, middle and half-size 0, never tested)

@@ -216,10 +216,11 @@ def test_farthest_reads_only_blocks_that_can_hold_them_and_keeps_the_tie_order()
     colours = (rng.integers(0, 4, (300, 420, 3)) / 3).astype(np.float32)  # 64 colours: many ties
     mask = np.zeros((300, 420), bool); mask[20:290, 35:400] = rng.random((270, 365)) < 0.7
     G = GridKMeans(colours, mask, *xy_scale(mask.shape))
-    rr, cc = np.nonzero(G.A)  # the active pixels in the kernel's order: 4×4 blocks in quadtree order, then row-major inside
+    rr, cc = np.nonzero(mask[G.y0:G.y0 + G.hc, G.x0:G.x0 + G.wc])  # the active pixels (rows and columns in their bounding box)
     blk = np.empty((G.hp // 4, G.wp // 4), int); blk[G.r4 // 4, G.c4 // 4] = np.arange(len(G.r4))
-    o = np.lexsort(((rr % 4) * 4 + cc % 4, blk[rr // 4, cc // 4])); rr, cc = rr[o], cc[o]
-    X = np.concatenate([np.stack([(cc + G.x0) * G.sx, (rr + G.y0) * G.sy], 1), G.C[rr, cc].astype(np.float64)], 1)
+    o = np.lexsort(((rr % 4) * 4 + cc % 4, blk[rr // 4, cc // 4])); rr, cc = rr[o], cc[o]  # the kernel's order: 4×4 blocks in quadtree order, then row-major inside
+    X = np.concatenate([np.stack([(cc + G.x0) * G.sx, (rr + G.y0) * G.sy], 1), colours[rr + G.y0, cc + G.x0].astype(np.float64)], 1)
+    assert np.array_equal(G.X, X) and np.array_equal(G.PR, rr) and np.array_equal(G.PC, cc)  # the grid's pixel array is exactly that
     for _ in range(4):
         c = X[rng.choice(len(X), 5, replace=False)]
         d = ((X[:, None] - c[None]) ** 2).sum(-1).min(1)
