@@ -96,12 +96,6 @@ def _sqnorms(c):
     return cn, k0
 
 @njit(cache=True, nogil=True)
-def _pixel(x, rr, cc, C, x0, y0, sx, sy):
-    "The feature vector of pixel (rr, cc) of the padded crop, into x."
-    x[0] = (cc + x0) * sx; x[1] = (rr + y0) * sy
-    for q in range(3): x[2 + q] = C[rr, cc, q]
-
-@njit(cache=True, nogil=True)
 def _nearest(x, c, cn, cand, nc):
     "Nearest of the candidate centres cand[:nc] (ascending) by |c|² − 2 x·c, the first of equals."
     kb, bd = cand[0], np.inf
