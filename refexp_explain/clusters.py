@@ -904,7 +904,7 @@ def find_candidates(cam:np.ndarray, # float H×W Grad-CAM heatmap in [0, 1] (at 
     "Ranked candidate regions of a heatmap (stages 2 and 3 of Algorithm 1)."
     return run_stages(cam, params, image).candidates
 
-def candidate_boxes(cam:np.ndarray, # float H×W heatmap in [0, 1], or the layer-resolution cells with `size`
+def candidate_boxes(cam:np.ndarray, # float H×W heatmap in [0, 1], or a stored map of cells (`gradcam.heatmap_cells`) with `size`
                     params:Params, # stages 2–3 constants
                     image:np.ndarray|None=None, # the photo (only read when params.features == 'image')
                     size:tuple|None=None, # (H, W): `cam` is an h×w map of cells, upsampled here (`gradcam.upsample_cam`)

@@ -256,7 +256,7 @@ def get_method(name:str)->Method:
 
 # %% ../nbs/04_evaluation.ipynb #ce3ed250
 class Upsampled:
-    "A layer-resolution CAM that becomes the H×W map (`gradcam.upsample_cam`) when read as an array (`np.asarray`): a `Prediction.heatmap` made only when it is scored."
+    "A stored map (`gradcam.heatmap_cells`: the CAM, or its segment-pooled form) that becomes the H×W map (`gradcam.upsample_cam`) when read as an array (`np.asarray`): a `Prediction.heatmap` made only when it is scored."
     def __init__(self, cells:np.ndarray, size:tuple): self.cells, self.size = cells, tuple(size)
     def __array__(self, dtype=None, copy=None):
         a = gradcam.upsample_cam(self.cells, self.size)

@@ -22,10 +22,11 @@ from .data import load_image
 # %% auto #0
 __all__ = ['COLORMAPS', 'ASSETS', 'COLOURS', 'LOCATIONS', 'EMPHASIS', 'PLACE_WORDS', 'STOP', 'RELATIONS', 'ATTRIBUTE_MARKERS',
            'ING_NOT_VERBS', 'ED_NOT_VERBS', 'COMPOUND_ED', 'READER_VERSION', 'LIGHT_NOUNS', 'DETERMINERS', 'BACKBONES',
-           'gradcam_jet', 'opencv_jet', 'mpl_jet', 'colormap', 'threshold_intervals', 'gradcam_cells', 'upsample_cam',
-           'torch_threads', 'grad_cam', 'Scorer', 'imagenet_classes', 'concept_groups', 'words', 'Parsed', 'parse',
-           'colour_membership', 'cell_mask', 'location_mask', 'mask_term', 'preprocess', 'Design', 'ConceptScorer',
-           'default_scorer', 'image_digest', 'HeatmapCache', 'heatmap_cells', 'heatmaps', 'heatmap']
+           'MAX_SEGMENT_SIDE', 'gradcam_jet', 'opencv_jet', 'mpl_jet', 'colormap', 'threshold_intervals',
+           'gradcam_cells', 'upsample_cam', 'torch_threads', 'grad_cam', 'Scorer', 'imagenet_classes', 'concept_groups',
+           'words', 'Parsed', 'parse', 'colour_membership', 'cell_mask', 'location_mask', 'mask_term', 'preprocess',
+           'Design', 'ConceptScorer', 'default_scorer', 'image_segments', 'segment_means', 'refine_cam', 'image_digest',
+           'HeatmapCache', 'heatmap_cells', 'heatmaps', 'heatmap']
 
 # %% ../nbs/01_gradcam.ipynb #9de6282a
 @njit(cache=True, nogil=True)
@@ -481,6 +482,11 @@ class Design:
                         # 'fit': one linear term whose Grad-CAM map is the ridge fit of that product (4.3)
     prior_weight:float = 3.0  # λ of the single term in 'and' / 'fit' mode
     ridge:float = 0.1  # 'fit' mode: ridge strength, relative to the mean squared norm of a cell's features
+    segments:float = 300.  # 4.5: Felzenszwalb–Huttenlocher scale of the image segments the map is pooled over (0: no pooling)
+    segment_mix:float = 0.5  # 4.5: α, the map becomes α·(its mean over each segment) + (1 − α)·itself
+    segment_sigma:float = 0.8  # 4.5: Gaussian pre-smoothing of the image before segmenting (scikit-image's default)
+    segment_min:int = 50  # 4.5: smallest segment, in pixels
+    stored_step:int = 4  # 4.5: the pooled map is stored (and cached) at 1/step of the image's size, area-averaged
     def key(self)->str: return hashlib.sha1(json.dumps(self.__dict__, sort_keys=True).encode()).hexdigest()[:10]
 
 # %% ../nbs/01_gradcam.ipynb #0822b2df
@@ -606,6 +612,15 @@ class ConceptScorer:
         if d.location and p.locations: out.append(('location', location_mask(p.locations, grid, p.emphatic, d.ramp)))
         return out
 
+    def refine(self, cells:np.ndarray, # B×h×w CAMs of one image (its expressions)
+               image:np.ndarray, # the image, H×W×3 uint8
+              )->np.ndarray: # B×h′×w′ maps: pooled over the image's segments (4.5), or `cells` unchanged with `segments=0`
+        "The stored form of the maps: the CAMs snapped to the image's segments, at 1/`stored_step` of its size."
+        d = self.design
+        if not d.segments or d.segment_mix == 0: return cells
+        labels = image_segments(image, d.segments, d.segment_sigma, d.segment_min)
+        return np.stack([refine_cam(c, labels, d.segment_mix, d.stored_step) for c in cells])
+
     def score(self, A:torch.Tensor, # B×C×h×w explained layer (from `features`), item i for `expressions[i]`
               expressions:list, # B referring expressions
               images:list, # B images (H×W×3 uint8) the items come from (for the colour term)
@@ -653,6 +668,49 @@ def default_scorer()->ConceptScorer:
     "The offline default scorer (one per process): `ConceptScorer()` at 448 px."
     return ConceptScorer()
 
+# %% ../nbs/01_gradcam.ipynb #5598b2db
+MAX_SEGMENT_SIDE = 1024  # longer image sides are segmented at this size (labels resized back), bounding the cost
+
+def image_segments(image:np.ndarray, # H×W×3 uint8 RGB (or H×W grayscale)
+                   scale:float=300., # Felzenszwalb–Huttenlocher's k: larger → larger segments
+                   sigma:float=0.8, # Gaussian pre-smoothing (pixels)
+                   min_size:int=50, # smallest segment (pixels of the full-size image)
+                  )->np.ndarray: # H×W int32 segment labels 0 … n − 1
+    "Graph-based segmentation of the photo (Felzenszwalb & Huttenlocher 2004, scikit-image's implementation)."
+    from skimage.segmentation import felzenszwalb
+    img = load_image(image)
+    H, W = img.shape[:2]
+    f = min(1.0, MAX_SEGMENT_SIDE / max(H, W))
+    small = img if f == 1 else cv2.resize(img, (max(1, round(W * f)), max(1, round(H * f))), interpolation=cv2.INTER_AREA)
+    lab = felzenszwalb(small, scale=scale, sigma=sigma, min_size=max(1, round(min_size * f * f)))
+    if f != 1: lab = cv2.resize(lab.astype(np.float32), (W, H), interpolation=cv2.INTER_NEAREST)
+    return np.ascontiguousarray(lab, np.int32)
+
+def segment_means(v:np.ndarray, # H×W map
+                  labels:np.ndarray, # H×W int segment labels (from `image_segments`)
+                 )->np.ndarray: # H×W float32: each pixel's value replaced by its segment's mean
+    "The map averaged over each segment."
+    v, labels = np.asarray(v, np.float32), np.asarray(labels)
+    if v.shape != labels.shape: raise ValueError(f"map {v.shape} and labels {labels.shape} differ in shape")
+    n = int(labels.max()) + 1 if labels.size else 0
+    sums = np.bincount(labels.ravel(), v.ravel().astype(np.float64), n)
+    return (sums / np.maximum(np.bincount(labels.ravel(), minlength=n), 1))[labels].astype(np.float32)
+
+def refine_cam(cells:np.ndarray, # h×w layer-resolution CAM
+               labels:np.ndarray, # H×W segment labels of the image
+               mix:float=0.5, # α: weight of the segment means
+               step:int=4, # store at 1/step of the image size
+              )->np.ndarray: # ⌈H/step⌉×⌈W/step⌉ float32 map in [0, 1]
+    "The CAM upsampled to the image, mixed with its segment means (α·mean + (1 − α)·map) and area-averaged to 1/step."
+    if not 0 <= mix <= 1: raise ValueError(f"segment mix must be in [0, 1], got {mix!r}")
+    if not (isinstance(step, int) and step >= 1): raise ValueError(f"stored step must be an integer ≥ 1, got {step!r}")
+    H, W = labels.shape
+    v = upsample_cam(cells, (H, W))
+    r = mix * segment_means(v, labels) + (1 - mix) * v
+    h, w = -(-H // step), -(-W // step)
+    return r if (h, w) == (H, W) else cv2.resize(r, (w, h), interpolation=cv2.INTER_AREA)
+
+
 # %% ../nbs/01_gradcam.ipynb #e2fe0488
 def image_digest(image:np.ndarray)->str:
     "SHA-256 of a decoded image's shape and pixels."
@@ -660,7 +718,7 @@ def image_digest(image:np.ndarray)->str:
     return hashlib.sha256(repr((a.shape, str(a.dtype))).encode() + a.tobytes()).hexdigest()
 
 class HeatmapCache:
-    "Layer-resolution Grad-CAM maps on disk, keyed by image content, expression, scorer name/version and input size."
+    "Grad-CAM maps in their stored form (`heatmap_cells`) on disk, keyed by image content, expression, scorer name/version and input size."
     def __init__(self, root=None, # folder; None: $REFEXP_CACHE, else ~/.cache/refexp-explain
                 ):
         self.root = _cache_root(root)
@@ -676,7 +734,7 @@ class HeatmapCache:
     def path(self, key:str)->Path: return self.root / 'heatmaps' / key[:2] / f"{key}.npy"
 
     def get(self, key:str):
-        "The cached h×w CAM, or None."
+        "The cached h×w map, or None."
         p = self.path(key)
         try: cells = np.load(p, allow_pickle=False)
         except (OSError, ValueError, EOFError): self.misses += 1; return None
@@ -685,7 +743,7 @@ class HeatmapCache:
         return cells
 
     def put(self, key:str, cells:np.ndarray):
-        "Store an h×w CAM (atomically)."
+        "Store an h×w map (atomically)."
         p = self.path(key)
         p.parent.mkdir(parents=True, exist_ok=True)
         tmp = p.with_suffix(f".{os.getpid()}.{threading.get_ident()}.tmp")
@@ -712,8 +770,8 @@ def heatmap_cells(image:np.ndarray, # H×W×3 uint8 RGB (anything `load_image` r
                   expressions:list, # referring expressions
                   scorer=None, # a `Scorer`; None: `default_scorer()`
                   cache:HeatmapCache|None=None, # where to read/store maps; None: no cache
-                 )->list: # one h×w float32 layer-resolution CAM per expression
-    "Grad-CAM maps at the layer's resolution, one model pass for all the expressions of the image."
+                 )->list: # one h×w float32 map per expression: the layer-resolution CAM, or what the scorer's `refine` makes of it
+    "Grad-CAM maps in their stored form (the layer's grid, or the scorer's `refine`), one model pass for all the expressions of the image."
     exprs = _check_expressions(expressions)
     scorer = scorer or default_scorer()
     img = load_image(image)
@@ -728,6 +786,7 @@ def heatmap_cells(image:np.ndarray, # H×W×3 uint8 RGB (anything `load_image` r
         uniq = list(dict.fromkeys(exprs[i] for i in todo))
         A = scorer.features([img])
         cells = gradcam_cells(A.expand(len(uniq), *A.shape[1:]), lambda a: scorer.score(a, uniq, [img] * len(uniq))).numpy().astype(np.float32)
+        if callable(getattr(scorer, 'refine', None)): cells = np.asarray(scorer.refine(cells, img), np.float32)
         got = dict(zip(uniq, cells))
         for i in todo:
             out[i] = got[exprs[i]]

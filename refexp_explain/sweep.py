@@ -33,8 +33,8 @@ __all__ = ['LABEL_FREE', 'STEP_FREE', 'RANK_COLOURS', 'Heatmaps', 'select_sample
 # %% ../nbs/05_sweep.ipynb #fc3838b0
 @dataclass
 class Heatmaps:
-    "The Grad-CAM maps of a dataset's samples at the layer's resolution, by sample id, read once from the heatmap cache."
-    cells:dict  # sample id → h×w float32 CAM at the explained layer's resolution
+    "The Grad-CAM maps of a dataset's samples in their stored form (`gradcam.heatmap_cells`), by sample id, read once from the heatmap cache."
+    cells:dict  # sample id → h×w float32 stored map (the layer's CAM, or the scorer's refined map: 1/4 of the image for the default)
     sizes:dict  # sample id → (H, W) of the sample's image
     scorer:dict = field(default_factory=dict)  # name, version and input size of the scorer that made them
     hits:int = 0  # maps read from the cache
@@ -63,7 +63,7 @@ def _by_image(samples:list)->list:
     return list(groups.values())
 
 def _image_cells(path, exprs:list, scorer, cache_root):
-    "Worker: the layer-resolution maps of one image's expressions (from the cache, computing what is missing)."
+    "Worker: the stored maps of one image's expressions (from the cache, computing what is missing)."
     cache = None if cache_root is None else gradcam.HeatmapCache(cache_root)
     cells = gradcam.heatmap_cells(load_image(path), exprs, scorer, cache)
     return cells, (cache.hits if cache else 0), (cache.misses if cache else len(exprs))

@@ -247,3 +247,20 @@ def test_upsample_rejects_bad_shapes():
     "An empty or 1-D map, or a size that is not positive, is a ValueError that names it (not a crash in the compiled kernel)."
     for cells, size, word in [(np.zeros((0, 3)), (5, 5), 'cells'), (np.zeros(7), (5, 5), 'cells'), (np.ones((3, 3)), (0, 5), 'size')]:
         with pytest.raises(ValueError, match=word): upsample_cam(cells, size)
+
+# ---------------------------------------------------------------- segment pooling (4.5)
+def test_default_maps_are_pooled_over_segments_and_cached_so(scorer, ds, tmp_path):
+    "The default scorer stores its maps at 1/4 of the image size, pooled over the image's segments; `segments=0` gives the 14×14 CAM."
+    from refexp_explain.gradcam import heatmap_cells, image_segments, refine_cam, gradcam_cells
+    img = ds.image('darknet_dog')
+    H, W = img.shape[:2]
+    cache = HeatmapCache(tmp_path)
+    c, = heatmap_cells(img, ['the dog'], scorer, cache)
+    assert c.shape == (-(-H // 4), -(-W // 4)) and c.dtype == np.float32
+    raw = ConceptScorer(design=Design(segments=0))
+    r, = heatmap_cells(img, ['the dog'], raw)
+    assert r.shape == (14, 14) and raw.version != scorer.version  # another cache key
+    assert np.allclose(c, refine_cam(r, image_segments(img), 0.5, 4), atol=1e-5)  # exactly the refinement of the raw CAM
+    assert np.array_equal(heatmap_cells(img, ['the dog'], scorer, cache)[0], c) and cache.hits == 1  # the cache holds the pooled map
+    h = heatmap(img, 'the dog', scorer, cache)
+    assert h.shape == (H, W) and h.min() == 0 and h.max() == 1
