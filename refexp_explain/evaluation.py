@@ -317,7 +317,7 @@ def _versions(scorer=None)->dict:
         except metadata.PackageNotFoundError: return None
     import refexp_explain
     out = dict(refexp_explain=refexp_explain.__version__, python=platform.python_version(), platform=platform.platform(),
-               numpy=np.__version__, scipy=v('scipy'), pandas=pd.__version__, scikit_learn=v('scikit-learn'),
+               numpy=np.__version__, scipy=v('scipy'), pandas=pd.__version__, scikit_learn=v('scikit-learn'), scikit_image=v('scikit-image'),
                opencv=v('opencv-python-headless') or v('opencv-python'), torch=v('torch'))
     if scorer is not None:
         out['scorer'] = dict(name=str(getattr(scorer, 'name', type(scorer).__name__)), version=str(getattr(scorer, 'version', '')),
