@@ -48,7 +48,7 @@ def main(argv=None):
     ds = load_dataset(a.dataset or bundled_dataset_path())
     samples, P = list(ds.samples()), Params()
     raw = gradcam.ConceptScorer(design=gradcam.Design(segments=0))
-    hm = cache_heatmaps(ds, scorer=raw, progress=False)  # (one process: a scorer object made here does not go to workers)
+    hm = cache_heatmaps(ds, scorer=raw, progress=False, n_jobs=2)
     default = cache_heatmaps(ds, progress=False, n_jobs=2)
     print(f"dataset {ds.name}: {len(samples)} expressions; raw maps: {raw.name} {raw.version}; default: {default.scorer.get('version')}")
     def figures(rs):

@@ -507,9 +507,13 @@ class ConceptScorer:
         if backbone != 'lite0': self.name = f"concept-efficientnet-{backbone}"  # the cache key names the backbone
         self.input_size, self.design, self.backbone = input_size, design or Design(), backbone
         self.version = f"{READER_VERSION}.{self.design.key()}"
-        self._cache_root, self._lock = cache_root, threading.Lock()
+        self._cache_root = cache_root
         self._model = self._encoder = self._vocab = None
         self._text_memo = {}
+
+    def __getstate__(self):
+        "Pickled without the models and memos it loads lazily, so it goes to worker processes (`cache_heatmaps(…, n_jobs=2)`) cheaply."
+        return {k: (None if k in ('_model', '_encoder', '_vocab') else {} if k == '_text_memo' else v) for k, v in self.__dict__.items()}
 
     def __repr__(self): return f"ConceptScorer(input_size={self.input_size}, design={self.design}" + (f", backbone={self.backbone!r})" if self.backbone != 'lite0' else ")")
 

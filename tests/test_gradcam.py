@@ -264,3 +264,14 @@ def test_default_maps_are_pooled_over_segments_and_cached_so(scorer, ds, tmp_pat
     assert np.array_equal(heatmap_cells(img, ['the dog'], scorer, cache)[0], c) and cache.hits == 1  # the cache holds the pooled map
     h = heatmap(img, 'the dog', scorer, cache)
     assert h.shape == (H, W) and h.min() == 0 and h.max() == 1
+
+def test_a_scorer_object_goes_to_worker_processes(ds, tmp_path):
+    "A ConceptScorer made by the caller pickles without its loaded models, so cache_heatmaps runs it on joblib workers."
+    import pickle
+    from refexp_explain.sweep import cache_heatmaps
+    sc = ConceptScorer(design=Design(segments=0))
+    sc.model; sc.concepts(['the dog'])  # loaded: not part of the pickle
+    clone = pickle.loads(pickle.dumps(sc))
+    assert clone._model is None and clone._text_memo == {} and clone.version == sc.version and clone.design == sc.design
+    hm = cache_heatmaps(ds, images=2, scorer=sc, cache=HeatmapCache(tmp_path), n_jobs=2, progress=False)
+    assert len(hm) > 0 and all(c.shape == (14, 14) for c in hm.cells.values()) and hm.misses == len(hm)
