@@ -20,10 +20,6 @@ ranking can exceed). The variants:
 import argparse, time
 import numpy as np, cv2
 
-def sharpened(f, label):
-    "A variant that transforms the h×w cells with `f`."
-    return label, lambda cells, v0, sample, image: f(cells)
-
 def window(v, level, margin, min_frac):
     "The box [x1, y1, x2, y2) around the pixels of `v` >= level, widened by `margin` of its size on each side, at least `min_frac` of the image."
     H, W = v.shape
@@ -73,6 +69,8 @@ def main(argv=None):
             def f(c, amount=amount, sigma=sigma):
                 return np.maximum(c + amount * (c - cv2.GaussianBlur(c, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)), 0)
             report(f'unsharp {amount}/{sigma} cells', (up(f(hm.cells[s.id]), s) for s in samples))
+    if not (a.segments or a.zoom): return
+    images = {s.image.id: ds.image(s.image.id) for s in samples}  # decoded once, for both parts
     if a.segments:
         import hashlib
         from skimage.segmentation import slic
@@ -80,7 +78,7 @@ def main(argv=None):
         for h in (0, 1):
             sel = lambda rs: [r for r, k in zip(rs, half) if k == h]
             print(f"split half {h} ({(half == h).sum()} expressions): raw {figures(sel(r_raw))}\n{'':22s}default {figures(sel(r_def))}")
-        images, t = {s.image.id: ds.image(s.image.id) for s in samples}, time.time()
+        t = time.time()
         labels = {k: {sc: gradcam.image_segments(im, sc) for sc in (100, 300, 1000, 3000)} for k, im in images.items()}
         for k, im in images.items(): labels[k].update({f'slic{n}': slic(im, n_segments=n, compactness=10, start_label=0) for n in (100, 200, 400)})
         print(f"segmented {len(images)} images at 4 scales and 3 SLIC sizes: {time.time() - t:.0f} s")
@@ -96,7 +94,7 @@ def main(argv=None):
     for level, margin, min_frac in ((0.5, 0.25, 0.3), (0.3, 0.15, 0.3)):
         maps, t = {m: [] for m in ('replace', 'geo', 'mean')}, time.time()
         for s in samples:
-            v0, image = hm.cam(s.id), ds.image(s.image.id)
+            v0, image = hm.cam(s.id), images[s.image.id]
             x1, y1, x2, y2 = window(v0, level, margin, min_frac)
             v1 = gradcam.heatmap(np.ascontiguousarray(image[y1:y2, x1:x2]), s.expression, raw, cache)
             inner = v0[y1:y2, x1:x2]

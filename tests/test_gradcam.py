@@ -251,7 +251,7 @@ def test_upsample_rejects_bad_shapes():
 # ---------------------------------------------------------------- segment pooling (4.5)
 def test_default_maps_are_pooled_over_segments_and_cached_so(scorer, ds, tmp_path):
     "The default scorer stores its maps at 1/4 of the image size, pooled over the image's segments; `segments=0` gives the 14×14 CAM."
-    from refexp_explain.gradcam import heatmap_cells, image_segments, refine_cam, gradcam_cells
+    from refexp_explain.gradcam import heatmap_cells, image_segments, refine_cam
     img = ds.image('darknet_dog')
     H, W = img.shape[:2]
     cache = HeatmapCache(tmp_path)
