@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from .data import load_image
-from .gradcam import torch_threads
+from .gradcam import resolve_device, torch_threads
 
 # %% auto #0
 __all__ = ['PAD', 'START', 'END', 'UNK', 'SPECIALS', 'ENCODER', 'MEAN_RGB', 'STDDEV_RGB', 'ASSETS', 'tokenize', 'Vocab',
@@ -246,11 +246,11 @@ class Captioner:
                  version:str=None, # scorer version; default: a hash of the weights and config
                  oov:str='nearest', # out-of-vocabulary words: 'nearest' or 'unk'
                  min_similarity:float=0.5, # see `nearest_word`
-                 device=None, # torch device; default CUDA when present
+                 device=None, # 'cpu', 'cuda', 'cuda:N' or 'auto' (None: CUDA when present); see `gradcam.resolve_device`
                 ):
         if len(vocab) != head.cfg.vocab_size: raise ValueError(f"Captioner: vocabulary has {len(vocab)} tokens but the head expects {head.cfg.vocab_size}")
         if oov not in ('nearest', 'unk'): raise ValueError(f"oov: expected 'nearest' or 'unk', got {oov!r}")
-        self.device = torch.device(device or ('cuda' if torch.cuda.is_available() else 'cpu'))
+        self.device = resolve_device(device)
         self.head, self.vocab, self.cfg = head.to(self.device).eval(), vocab, head.cfg
         self.oov, self.min_similarity = oov, min_similarity
         self.name = name if oov == 'nearest' else f"{name}-unk"
@@ -515,7 +515,7 @@ def train_captioner(captions, # COCO-format captions JSON (training)
 
 def _fit(captions, out_dir, image_root, val_captions, val_fraction, epochs, batch_size, lr, weight_decay, min_count, seed,
            resume, device, progress, time_limit, cache_features, contrast, margin, config, t_start):
-    device = torch.device(device or ('cuda' if torch.cuda.is_available() else 'cpu'))
+    device = resolve_device(device)
     out = Path(out_dir); out.mkdir(parents=True, exist_ok=True)
     if not (isinstance(contrast, (int, float)) and contrast >= 0): raise ValueError(f"contrast: expected a weight ≥ 0, got {contrast!r}")
     items = read_coco_captions(captions, image_root)

@@ -784,6 +784,13 @@ def _check_expressions(expressions)->list:
         if not e.strip(): raise ValueError(f"expressions[{i}]: empty expression {e!r}")
     return exprs
 
+def _scorer_cams(scorer, img:np.ndarray, exprs:list)->np.ndarray:
+    "B×h×w layer-resolution CAMs: the scorer's own `cams` (a scorer that reads its gradient elsewhere, as the transformers ones do), else Grad-CAM of `score` on `features`."
+    if callable(getattr(scorer, 'cams', None)): return np.asarray(scorer.cams(img, exprs), np.float32)
+    A = scorer.features([img])
+    cells = gradcam_cells(A.expand(len(exprs), *A.shape[1:]), lambda a: scorer.score(a, exprs, [img] * len(exprs)))
+    return cells.detach().float().cpu().numpy()
+
 def heatmap_cells(image:np.ndarray, # H×W×3 uint8 RGB (anything `load_image` reads)
                   expressions:list, # referring expressions
                   scorer=None, # a `Scorer`; None: `default_scorer()`
@@ -802,9 +809,7 @@ def heatmap_cells(image:np.ndarray, # H×W×3 uint8 RGB (anything `load_image` r
     todo = [i for i, c in enumerate(out) if c is None]
     if todo:
         uniq = list(dict.fromkeys(exprs[i] for i in todo))
-        A = scorer.features([img])
-        cells = gradcam_cells(A.expand(len(uniq), *A.shape[1:]), lambda a: scorer.score(a, uniq, [img] * len(uniq)))
-        cells = cells.detach().float().cpu().numpy()
+        cells = _scorer_cams(scorer, img, uniq)
         if callable(getattr(scorer, 'refine', None)): cells = np.asarray(scorer.refine(cells, img), np.float32)
         got = dict(zip(uniq, cells))
         for i in todo:
