@@ -63,18 +63,25 @@ def params_from(items:list|None, base:Params|None=None)->Params:
     try: return base.replace(**sets) if sets else base
     except ValueError as e: raise ValueError(f"--set: {e}") from None
 
-SCORERS = ('concept', 'concept-lite1', 'concept-lite2', 'captioner', 'captioner:FOLDER')  # what `--scorer` takes
+SCORERS = ('concept', 'concept-lite1', 'concept-lite2', 'captioner', 'captioner:FOLDER',
+           'hf-caption:MODEL', 'hf-itm:MODEL', 'hf-clip:MODEL')  # what `--scorer` takes (MODEL: a folder or a Hugging Face id)
 
 def scorer_from(name:str|None, # a name of `SCORERS` (None or 'concept': the default)
+                device:str|None=None, # `--device`: cpu, cuda, cuda:N or auto (None: the scorer's default, auto)
+                layer:str|None=None, # `--layer`: the explained layer of a transformers scorer
                ):
-    "The scorer `--scorer` names (None for the default concept scorer); ValueError naming the known ones."
-    if name in (None, 'concept'): return None
-    if name in ('concept-lite1', 'concept-lite2'):
+    "The scorer `--scorer` names (None for the default concept scorer on the default device); ValueError naming the known ones."
+    if layer is not None and not str(name or '').startswith('hf-'): raise ValueError(f"--layer is for the hf-… scorers, not {name or 'concept'!r}")
+    if name in (None, 'concept', 'concept-lite1', 'concept-lite2'):
+        if name in (None, 'concept') and device is None: return None
         from refexp_explain.gradcam import ConceptScorer
-        return ConceptScorer(backbone=name.split('-')[1])
+        return ConceptScorer(backbone=name.split('-')[1] if name and '-' in name else 'lite0', device=device)
     if name == 'captioner' or (name.startswith('captioner:') and name[len('captioner:'):].strip()):
         from refexp_explain.captioner import load_captioner
-        return load_captioner(name.partition(':')[2].strip() or 'synth')
+        return load_captioner(name.partition(':')[2].strip() or 'synth', device=device)
+    if name.partition(':')[0] in ('hf-caption', 'hf-itm', 'hf-clip'):
+        from refexp_explain.hf import hf_scorer
+        return hf_scorer(name, device=device, layer=layer)
     raise ValueError(f"--scorer {name!r}: unknown scorer (known: {', '.join(SCORERS)})")
 
 # %% ../nbs/09_cli.ipynb #ea339858
@@ -86,7 +93,7 @@ def cmd_evaluate(args)->int:
     ds = load_dataset(path)
     if args.images is not None and args.images < 1: raise ValueError(f"--images must be at least 1, got {args.images}")
     if args.jobs == 0: raise ValueError("--jobs must not be 0 (1: one process, N: N workers, -1: all cores)")
-    opts = dict(k=args.k, threshold=args.threshold, images=args.images, progress=not args.quiet, n_jobs=args.jobs, scorer=scorer_from(args.scorer))
+    opts = dict(k=args.k, threshold=args.threshold, images=args.images, progress=not args.quiet, n_jobs=args.jobs, scorer=scorer_from(args.scorer, args.device, args.layer))
     if args.no_cache: opts['cache'] = False
     t0 = time.perf_counter()
     runs = [ev.evaluate(ds, name, params, **opts) for name in [args.method, *(args.compare or [])]]
@@ -125,7 +132,8 @@ def cmd_locate(args)->int:
     if not Path(args.image).is_file(): raise FileNotFoundError(f"{args.image}: no such image file")
     if args.top < 1: raise ValueError(f"--top must be at least 1, got {args.top}")
     params = params_from(args.set)
-    img, st = locate(args.image, args.expression, params, cache=False if args.no_cache else None, scorer=scorer_from(args.scorer))
+    img, st = locate(args.image, args.expression, params, cache=False if args.no_cache else None,
+                     scorer=scorer_from(args.scorer, args.device, args.layer))
     cands = st.candidates[:args.top]
     out = dict(image=str(args.image), expression=args.expression.strip(), width=int(img.shape[1]), height=int(img.shape[0]),
                candidates=[dict(rank=i + 1, box=[round(float(v), 2) for v in c.box], activation=round(float(c.activation), 6),
@@ -148,7 +156,11 @@ def build_parser()->argparse.ArgumentParser:
     p = _Parser(prog=PROG, description='Find the image regions a referring expression describes by clustering the Grad-CAM heatmap of an image-text model.')
     sub = p.add_subparsers(dest='command', metavar='COMMAND', parser_class=_Parser)
     sub.required = True
-    scorer_help = 'the image-text model: concept (default), concept-lite1, concept-lite2 (extra [backbones]), captioner (the shipped one) or captioner:FOLDER (a checkpoint)'
+    scorer_help = ('the image-text model: concept (default), concept-lite1, concept-lite2 (extra [backbones]), captioner (the shipped one), '
+                   'captioner:FOLDER (a checkpoint), or a transformers model by folder or Hugging Face id: hf-caption:MODEL (BLIP captioning, '
+                   'the paper\'s score), hf-itm:MODEL (BLIP matching), hf-clip:MODEL (CLIP or SigLIP); HF_HUB_OFFLINE=1: never download')
+    device_help = "where the scorer's torch model runs: cpu, cuda, cuda:N or auto (default: auto, CUDA when torch finds it)"
+    layer_help = "the explained layer of an hf-… scorer, a dotted module path (default per family, see nbs/08_hf.ipynb)"
     e = sub.add_parser('evaluate', help='evaluate a method on a dataset and write a results folder',
                        description='Evaluate a method on a referring-expression dataset; write results.json, records.csv, report.md and figures; print the summary.',
                        epilog='example: refexp-explain evaluate --compare centre --set kernel=15')
@@ -162,6 +174,8 @@ def build_parser()->argparse.ArgumentParser:
     e.add_argument('--images', type=int, metavar='N', help='evaluate only the first N images (a quick look)')
     e.add_argument('--no-cache', action='store_true', help='do not read or write the heatmap cache ($REFEXP_CACHE)')
     e.add_argument('--scorer', metavar='NAME', help=scorer_help)
+    e.add_argument('--device', metavar='DEV', help=device_help)
+    e.add_argument('--layer', metavar='PATH', help=layer_help)
     e.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     e.add_argument('--quiet', action='store_true', help='no progress bar')
     e.add_argument('--jobs', type=int, default=ev.default_workers(), metavar='N',
@@ -177,6 +191,8 @@ def build_parser()->argparse.ArgumentParser:
     l.add_argument('--set', action='append', metavar='KEY=VALUE', help="change one of the method's parameters (repeatable)")
     l.add_argument('--no-cache', action='store_true', help='do not read or write the heatmap cache')
     l.add_argument('--scorer', metavar='NAME', help=scorer_help)
+    l.add_argument('--device', metavar='DEV', help=device_help)
+    l.add_argument('--layer', metavar='PATH', help=layer_help)
     l.set_defaults(func=cmd_locate)
     return p
 
