@@ -13,7 +13,7 @@ from typing import Callable, Sequence
 import numpy as np
 import pandas as pd
 from scipy import stats
-from scipy.special import gammaln
+from scipy.special import gammaln, logsumexp
 from tqdm.auto import tqdm
 
 from .data import DIFFICULTIES, Dataset, Sample, load_dataset, load_image
@@ -23,8 +23,8 @@ from .clusters import find_candidates, candidate_boxes
 from . import gradcam
 
 # %% auto #0
-__all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'QUEUED', 'SUMMARY_COLUMNS', 'iou', 'diou', 'ordinal',
-           'outcome_labels', 'outcome', 'pointing', 'StatResult', 'expected_counts', 'chi2_independence',
+__all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'QUEUED', 'FISHER_ASIDE', 'SUMMARY_COLUMNS', 'iou', 'diou',
+           'ordinal', 'outcome_labels', 'outcome', 'pointing', 'StatResult', 'expected_counts', 'chi2_independence',
            'fisher_exact', 'mcnemar', 'choose_test', 'bootstrap_ci', 'Prediction', 'Method', 'register_method',
            'get_method', 'Upsampled', 'gradcam_method', 'centre_method', 'random_boxes', 'random_method',
            'score_prediction', 'summarise', 'Results', 'select_images', 'default_workers', 'evaluate', 'Comparison',
@@ -146,29 +146,78 @@ def chi2_independence(table, # r×c table of counts
 # %% ../nbs/04_evaluation.ipynb #a599af37
 def _log_choose(n, k): return gammaln(np.asarray(n) + 1.0) - gammaln(np.asarray(k) + 1.0) - gammaln(np.asarray(n) - np.asarray(k) + 1.0)
 
+def _tails(ms:np.ndarray, a:int, b:int, la:np.ndarray, lb:np.ndarray)->tuple:
+    "For each m of `ms`, of x ~ hypergeometric (x from a column of total a, m − x from one of total b), over x = 0..a: the log-pmf's maximum (less log C(a+b, m)), and the cumulative sums of exp(log-pmf − max) from the left and from the right."
+    x = np.arange(a + 1)
+    y = ms[:, None] - x
+    g = np.where((y >= 0) & (y <= b), la[x] + lb[np.clip(y, 0, b)], -np.inf)
+    top = g.max(1, keepdims=True)
+    e = np.exp(g - top)
+    return top[:, 0], e.cumsum(1), e[:, ::-1].cumsum(1)[:, ::-1]
+
+def _bisect(f, ok_end:np.ndarray, bad_end:np.ndarray, thr:float)->np.ndarray:
+    "Per element: the x nearest `bad_end` with f(x) ≤ thr, where f ≤ thr holds from `ok_end` (a sentinel just outside the range) up to it and not after."
+    ok_end, bad_end = ok_end.copy(), bad_end.copy()
+    while True:
+        go = np.abs(bad_end - ok_end) > 1
+        if not go.any(): return ok_end
+        mid = (ok_end + bad_end) // 2
+        ok = f(mid) <= thr
+        ok_end, bad_end = np.where(go & ok, mid, ok_end), np.where(go & ~ok, mid, bad_end)
+
+def _last_two(s:np.ndarray, lp:np.ndarray, # partial tables: first-row sums and log-weights over the enumerated columns
+              r1:int, a:int, b:int, # the first row's total; the totals of the last two columns (a ≤ b)
+              la:np.ndarray, lb:np.ndarray, # log C(a, x) for x = 0..a, log C(b, y) for y = 0..b
+              thr:float, log_norm:float, # the observed table's log-weight (with R's tolerance); log C(N, r1)
+              cells:int=4_000_000, # the most hypergeometric tail sums held at once
+             )->np.ndarray: # per partial table: log of the probability of its completions no more probable than the observed table
+    "Fisher's p-value's part from each partial table, its last two columns summed in closed form (two hypergeometric tails)."
+    m = r1 - s  # what the first row still needs: x from the a-column, m − x from the b-column
+    lo, hi = np.maximum(0, m - b), np.minimum(a, m)
+    mode = np.clip((m + 1) * (a + 1) // (a + b + 2), lo, hi)  # f rises up to the mode and falls after it
+    f = lambda x: lp + la[np.clip(x, lo, hi)] + lb[m - np.clip(x, lo, hi)]  # a full table's log-weight, summed as the observed one's
+    L = _bisect(f, lo - 1, mode + 1, thr)  # the left tail lo..L
+    R = _bisect(f, hi + 1, mode, thr)  # the right tail R..hi
+    um, inv = np.unique(m, return_inverse=True)
+    logp, step = np.full(m.size, -np.inf), max(1, cells // (a + 1))
+    for i in range(0, um.size, step):  # the partial tables that share an m share its hypergeometric: its tail sums, once per m
+        top, left, right = _tails(um[i:i + step], a, b, la, lb)
+        sel = (inv >= i) & (inv < i + step); q = inv[sel] - i
+        Ls, Rs = L[sel], R[sel]
+        tail = np.where(Ls >= 0, left[q, np.clip(Ls, 0, a)], 0.0) + np.where(Rs <= a, right[q, np.clip(Rs, 0, a)], 0.0)
+        with np.errstate(divide='ignore'): logp[sel] = lp[sel] + top[q] + np.log(tail) - log_norm
+    return logp
+
 def fisher_exact(table, # 2×C (or R×2) table of counts
-                 max_tables:int=50_000_000, # refuse tables whose enumeration would hold more partial tables than this
+                 max_tables:int=20_000_000, # refuse tables whose enumeration (of all columns but the two largest) would hold more partial tables than this
                 )->StatResult:
-    "Fisher's exact test of a 2×C table by enumerating every table with its margins (Freeman–Halton); two-sided, as R's `fisher.test`."
+    "Fisher's exact test of a 2×C table (Freeman–Halton), two-sided as R's `fisher.test`: the smaller columns enumerated, the two largest summed as hypergeometric tails."
     t = _table(table)
     if t.shape[0] != 2 and t.shape[1] == 2: t = t.T
     if t.shape[0] != 2: raise ValueError(f"table: the exact test is implemented for 2×C tables, got shape {t.shape}")
+    t = t[:, np.argsort(t.sum(0), kind='stable')]  # columns by total: the two largest are summed in closed form
     cols, r1, n = t.sum(0), int(t[0].sum()), int(t.sum())
-    log_norm = _log_choose(n, r1)
-    log_obs = _log_choose(cols, t[0]).sum() - log_norm
+    log_norm = float(_log_choose(n, r1))
+    lc = [_log_choose(c, np.arange(c + 1)) for c in cols]  # log C(c_j, x) for every x: the same numbers for every table
+    log_obs = 0.0
+    for j in range(len(cols)): log_obs = log_obs + lc[j][t[0, j]]  # (summed in the order the tables' weights are)
+    thr = log_obs + math.log1p(1e-7)  # R's relative tolerance on "no more probable"
     rest = np.concatenate([cols[::-1].cumsum()[::-1][1:], [0]])  # rest[j] = total of the columns after j
-    s, lp = np.zeros(1, np.int64), np.zeros(1)  # partial first-row sums and their log-probabilities
-    for j in range(len(cols) - 1):
+    s, lp = np.zeros(1, np.int64), np.zeros(1)  # partial first-row sums and their log-weights
+    for j in range(len(cols) - 2):
         x = np.arange(cols[j] + 1)
         if s.size * x.size > max_tables:
             raise ValueError(f"table: exact enumeration needs more than {max_tables} partial tables ({t.tolist()}); use chi2_independence")
-        s2, lp2 = (s[:, None] + x).ravel(), (lp[:, None] + _log_choose(cols[j], x)).ravel()
+        s2, lp2 = (s[:, None] + x).ravel(), (lp[:, None] + lc[j][x]).ravel()
         keep = (s2 <= r1) & (s2 + rest[j] >= r1)
         s, lp = s2[keep], lp2[keep]
-    lp = lp + _log_choose(cols[-1], r1 - s) - log_norm
-    p = np.exp(lp)
-    pvalue = float(min(1.0, p[p <= math.exp(log_obs) * (1 + 1e-7)].sum()))
-    return StatResult(f"Fisher's exact test (2×{t.shape[1]}, Freeman–Halton enumeration of {p.size} tables)", float(math.exp(log_obs)), pvalue)
+    order = np.argsort(s, kind='stable'); s, lp = s[order], lp[order]  # by m, so that each chunk holds few values of m
+    chunk = 1_000_000
+    logp = np.concatenate([_last_two(s[i:i + chunk], lp[i:i + chunk], r1, int(cols[-2]), int(cols[-1]), lc[-2], lc[-1], thr, log_norm)
+                           for i in range(0, s.size, chunk)])
+    pvalue = float(min(1.0, np.exp(logsumexp(logp)))) if np.isfinite(logp).any() else 0.0
+    return StatResult(f"Fisher's exact test (2×{t.shape[1]}, Freeman–Halton: {s.size} partial tables, the last two columns in closed form)",
+                      float(math.exp(log_obs - log_norm)), pvalue)
 
 # %% ../nbs/04_evaluation.ipynb #b025b7c9
 def mcnemar(table, # 2×2 table of paired outcomes: [[both, A only], [B only, neither]]
@@ -530,6 +579,14 @@ class Comparison:
         return _plain(dict(a=self.a, b=self.b, tables={d: t.to_dict(orient='index') for d, t in self.tables.items()},
                            tests=self.tests.reset_index().to_dict(orient='records'), intervals=self.intervals.to_dict(orient='records')))
 
+FISHER_ASIDE = 2_000_000  # partial tables: Fisher's p beside an applicable chi-square is computed up to this size, NaN beyond
+
+def _fisher_p(table:np.ndarray, needed:bool)->float:
+    "Fisher's exact p-value: always where it is the test that applies, within `FISHER_ASIDE` partial tables (else NaN) where it is not."
+    if needed: return fisher_exact(table).pvalue
+    try: return fisher_exact(table, max_tables=FISHER_ASIDE).pvalue
+    except ValueError: return math.nan
+
 def compare(a:Results, # a run of one method
             b:Results, # a run of another method on the same expressions
             n_boot:int=2000, # bootstrap resamples
@@ -550,11 +607,11 @@ def compare(a:Results, # a run of one method
         tables[d] = tab
         ha = np.array([ra[s]['outcome'] != 'none' for s in keys]); hb = np.array([rb[s]['outcome'] != 'none' for s in keys])
         pair = [[int((ha & hb).sum()), int((ha & ~hb).sum())], [int((~ha & hb).sum()), int((~ha & ~hb).sum())]]
-        ch, fi = chi2_independence(tab.values), fisher_exact(tab.values)
+        test = choose_test(tab.values)  # the paper's rule: chi-square where every expected count is ≥ 5, Fisher otherwise
+        ch, fisher_p = chi2_independence(tab.values), _fisher_p(tab.values, test == 'fisher')
         mc, mx = mcnemar(pair), mcnemar(pair, exact=True)
-        test = choose_test(tab.values)
-        tests.append(dict(difficulty=d, n=len(keys), chi2=ch.statistic, chi2_df=ch.df, chi2_p=ch.pvalue, fisher_p=fi.pvalue,
-                          test=test, p=fi.pvalue if test == 'fisher' else ch.pvalue, a_only=pair[0][1], b_only=pair[1][0],
+        tests.append(dict(difficulty=d, n=len(keys), chi2=ch.statistic, chi2_df=ch.df, chi2_p=ch.pvalue, fisher_p=fisher_p,
+                          test=test, p=fisher_p if test == 'fisher' else ch.pvalue, a_only=pair[0][1], b_only=pair[1][0],
                           mcnemar=mc.statistic, mcnemar_p=mc.pvalue, mcnemar_exact_p=mx.pvalue))
         groups = [ra[s]['image'] for s in keys]
         for fig, hit in (('hit@1', lambda r: r['outcome'] == '1st'), (f'hit@{k}', lambda r: r['outcome'] != 'none')):
@@ -676,7 +733,9 @@ def report_markdown(res:Results, others:Sequence=(), comparisons:Sequence=(), fi
     for c in comparisons:
         L += [f"## `{c.a}` versus `{c.b}`", '',
               "Method × outcome tables by difficulty; chi-square (no continuity correction beyond 2×2) and Fisher's exact test "
-              "(Freeman–Halton); `test` is the one that applies (Fisher where an expected count is below 5) and `p` its p-value. "
+              "(Freeman–Halton); `test` is the test used, by the paper's rule (`chi2` where every expected count is at least 5, "
+              "`fisher` where one is below), and `p` its p-value (`fisher_p` is `–` where the chi-square test applies and the exact "
+              "enumeration would be large). "
               f"McNemar's test compares the paired hit@{res.k} outcomes (`a_only` / `b_only`: found by one method only).", '',
               markdown_table(c.tests, 4), '']
         for d, t in c.tables.items(): L += [f"**{d}**", '', markdown_table(t), '']

@@ -124,6 +124,52 @@ def test_fisher_2x2_and_shapes():
     with pytest.raises(ValueError, match='non-negative integers'): fisher_exact([[1, 2], [3, -1]])
     with pytest.raises(ValueError, match='partial tables'): fisher_exact([[500, 500, 500, 500], [500, 500, 500, 500]], max_tables=10_000)
 
+def _fisher_enumerated(t):
+    "Fisher's p by enumerating every table column by column, the last column determined (the former algorithm; no closed-form tails)."
+    t = np.asarray(t); cols, r1, n = t.sum(0), int(t[0].sum()), int(t.sum())
+    lc = lambda c, x: ev._log_choose(c, x)
+    s, lp = np.zeros(1, np.int64), np.zeros(1)
+    for c in cols[:-1]:
+        x = np.arange(c + 1); s, lp = (s[:, None] + x).ravel(), (lp[:, None] + lc(c, x)).ravel()
+        keep = s <= r1; s, lp = s[keep], lp[keep]
+    keep = r1 - s <= cols[-1]; s, lp = s[keep], lp[keep] + lc(cols[-1], r1 - s[keep])
+    p, p0 = np.exp(lp - lc(n, r1)), np.exp(lc(cols, t[0]).sum() - lc(n, r1))
+    return p[p <= p0 * (1 + 1e-7)].sum()
+
+def test_fisher_exact_on_large_tables():
+    "Tables past the former enumeration's limit: exact where an independent enumeration is still possible, and fast at 5 000 a row."
+    t = [[500, 240, 3, 257], [490, 250, 6, 254]]  # a 9-count column: the paper's rule wants Fisher
+    assert choose_test(t) == 'fisher' and fisher_exact(t).pvalue == pytest.approx(_fisher_enumerated(t), rel=1e-9)
+    t = [[61, 0, 17, 2, 40], [35, 4, 30, 1, 50]]
+    assert fisher_exact(t).pvalue == pytest.approx(_fisher_enumerated(t), rel=1e-9)
+    big = np.array([[2500, 1200, 3, 1297], [2450, 1250, 6, 1294]])  # 5 000 expressions a method: the former code needed > 5e7 partial tables
+    assert choose_test(big) == 'fisher'
+    p = fisher_exact(big).pvalue
+    mc = stats.fisher_exact(big, method=stats.MonteCarloMethod(n_resamples=20000, rng=np.random.default_rng(0))).pvalue
+    assert abs(p - mc) < 4 * math.sqrt(p * (1 - p) / 20000), (p, mc)  # SciPy's Monte Carlo estimate, within 4 standard errors
+    assert fisher_exact([[7000, 3000, 4, 4996], [6000, 3500, 5, 5495]]).pvalue == pytest.approx(1.43675817926e-30, rel=1e-6)
+
+def _synthetic_run(name, outcomes, difficulty):
+    "A Results of `name` with one record per outcome (images of 50 expressions)."
+    recs = [dict(sample=f's{i}', image=f'{difficulty[i]}{i // 50}', difficulty=difficulty[i], outcome=o) for i, o in enumerate(outcomes)]
+    return ev.Results({}, dict(name=name, k=3), {}, {}, {}, recs)
+
+def test_compare_with_5000_expressions_a_difficulty():
+    "The comparison that failed after the whole evaluation: 5 200 expressions a difficulty, a '3rd' column too small for chi-square."
+    rng = np.random.default_rng(1)
+    n = 5200; diff = [d for d in ('easy', 'medium', 'hard') for _ in range(n)]
+    def outs(p): 
+        o = rng.choice(['1st', '2nd', 'none'], size=3 * n, p=p).astype(object)
+        o[rng.choice(3 * n, 4, replace=False)] = '3rd'; return list(o)
+    a, b = _synthetic_run('a', outs([0.5, 0.2, 0.3]), diff), _synthetic_run('b', outs([0.48, 0.21, 0.31]), diff)
+    c = compare(a, b, n_boot=50)
+    for d, tab in c.tables.items():
+        row = c.tests.loc[d]
+        assert row.test == choose_test(tab.values) and row.n == (3 * n if d == 'all' else n)
+        if row.test == 'fisher': assert row.p == row.fisher_p == pytest.approx(fisher_exact(tab.values).pvalue, rel=1e-12)
+        else: assert row.p == row.chi2_p
+    assert (c.tests.loc[['easy', 'medium', 'hard'], 'test'] == 'fisher').all()
+
 def test_chi2_2x2_yates_and_manual():
     t = [[12, 5], [7, 30]]
     assert chi2_independence(t).pvalue == pytest.approx(stats.chi2_contingency(t, correction=True).pvalue)
