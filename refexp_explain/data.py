@@ -6,7 +6,7 @@
 from __future__ import annotations
 import json, math, warnings
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Iterator, Sequence
 
 import numpy as np
@@ -15,7 +15,8 @@ from PIL import Image, ImageFile, ImageOps, UnidentifiedImageError
 
 # %% auto #0
 __all__ = ['DIFFICULTIES', 'ANNOTATIONS', 'MAX_PIXELS', 'DatasetError', 'ImageError', 'ImageInfo', 'Target', 'Sample',
-           'load_image', 'image_size', 'Dataset', 'load_dataset', 'bundled_dataset_path', 'show_targets']
+           'load_image', 'image_size', 'text_problem', 'Dataset', 'load_dataset', 'bundled_dataset_path',
+           'show_targets']
 
 # %% ../nbs/00_data.ipynb #dde21f8a
 DIFFICULTIES = ('easy', 'medium', 'hard')  # the study's image difficulty levels, in order
@@ -148,14 +149,51 @@ def _problem(file, where, fld, msg): return f"{file}: {where}, field '{fld}': {m
 
 def _is_num(v): return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
-def _check_image(rec, i, root, ann, seen, probs, check_files):
-    "Validate one record of `images`; return an `ImageInfo` or None."
+def _show_surrogates(s:str)->str:
+    "`s` with each lone surrogate written as an escape: \\xNN for one that stands for an undecodable byte NN (Python's surrogateescape), \\uNNNN otherwise."
+    def one(c):
+        o = ord(c)
+        if 0xDC80 <= o <= 0xDCFF: return f"\\x{o - 0xDC00:02x}"
+        return f"\\u{o:04x}" if 0xD800 <= o <= 0xDFFF else c
+    return ''.join(one(c) for c in s)
+
+def text_problem(s:str, # text from a file or a command line
+                )->str|None: # None if `s` is valid Unicode text, else what is wrong, naming the bytes
+    "Why `s` is not valid Unicode text (it holds lone surrogates: bytes that were not UTF-8, or half of a UTF-16 pair), or None."
+    try: s.encode('utf-8'); return None
+    except UnicodeEncodeError: pass
+    bad = ''.join(_show_surrogates(c) for c in s if 0xD800 <= ord(c) <= 0xDFFF)
+    return f"'{_show_surrogates(s)}' is not valid UTF-8 text (undecodable bytes or lone surrogates: {bad})"
+
+def _text_field(ann, where, fld, v, probs)->bool:
+    "Record a problem if string `v` is not valid Unicode text; whether it is."
+    why = text_problem(v) if isinstance(v, str) else None
+    if why: probs.append(_problem(ann, where, fld, why))
+    return why is None
+
+def _confined(f:str, # the record's `file`
+              base:Path, # the resolved folder it must lie in
+              what:str, # how to call that folder
+             )->tuple: # (resolved path, None), or (None, why it is refused)
+    "Resolve image path `f` inside `base`, refusing absolute paths, '..' and anything that resolves (symbolic links followed) outside it; the file is not opened."
+    if '\0' in f: return None, f"image path {f!r} contains a NUL character"
+    pp, wp = PurePosixPath(f), PureWindowsPath(f)
+    if pp.is_absolute() or wp.is_absolute() or wp.drive or f.startswith('\\'):
+        return None, f"image path {f!r} is absolute; it must be relative to {what} {base}"
+    if '..' in pp.parts or '..' in wp.parts: return None, f"image path {f!r} contains '..'; it must stay inside {what} {base}"
+    try: path = (base / f).resolve()
+    except (OSError, RuntimeError) as e: return None, f"image path {f!r} cannot be resolved ({e})"  # (a symbolic-link loop)
+    if not path.is_relative_to(base): return None, f"image path {f!r} resolves to {path}, outside {what} {base} (a symbolic link out of it)"
+    return path, None
+
+def _check_image(rec, i, root, ann, seen, probs, check_files, what='the dataset folder'):
+    "Validate one record of `images` (its file inside the folder `root`, called `what`); return an `ImageInfo` or None."
     if not isinstance(rec, dict): probs.append(f"{ann}: images[{i}] is not an object"); return None
     iid = rec.get('id')
     where = f"images[{i}] (id {iid!r})"
     if not isinstance(iid, str) or not iid: probs.append(_problem(ann, where, 'id', f"must be a non-empty string, got {iid!r}")); return None
     if iid in seen: probs.append(_problem(ann, where, 'id', f"duplicate image id {iid!r}"))
-    ok = True
+    ok = all([_text_field(ann, where, k, rec.get(k), probs) for k in ('id', 'file', 'note', 'source', 'license')])
     for k in ('width', 'height'):
         v = rec.get(k)
         if not (isinstance(v, int) and not isinstance(v, bool) and v > 0): probs.append(_problem(ann, where, k, f"must be a positive integer, got {v!r}")); ok = False
@@ -163,7 +201,8 @@ def _check_image(rec, i, root, ann, seen, probs, check_files):
     if d not in DIFFICULTIES: probs.append(_problem(ann, where, 'difficulty', f"unknown difficulty {d!r} (expected one of {', '.join(DIFFICULTIES)})")); ok = False
     f = rec.get('file')
     if not isinstance(f, str) or not f: probs.append(_problem(ann, where, 'file', f"must be a non-empty string, got {f!r}")); return None
-    path = (root / f).resolve()
+    path, why = _confined(f, root, what)
+    if why: probs.append(_problem(ann, where, 'file', why)); return None
     if not path.is_file(): probs.append(_problem(ann, where, 'file', f"image file not found: {path}")); ok = False
     elif check_files and ok:
         try: size = image_size(path)
@@ -183,7 +222,7 @@ def _check_target(rec, i, ann, images, image_ids, seen, probs):
     where = f"targets[{i}] (id {tid!r})"
     if not isinstance(tid, str) or not tid: probs.append(_problem(ann, where, 'id', f"must be a non-empty string, got {tid!r}")); return None
     if tid in seen: probs.append(_problem(ann, where, 'id', f"duplicate target id {tid!r}"))
-    ok = True
+    ok = all([_text_field(ann, where, k, rec.get(k), probs) for k in ('id', 'image', 'label')])
     iid = rec.get('image')
     img = images.get(iid)
     if iid not in image_ids: probs.append(_problem(ann, where, 'image', f"unknown image id {iid!r}")); ok = False
@@ -205,6 +244,7 @@ def _check_target(rec, i, ann, images, image_ids, seen, probs):
         for j, e in enumerate(exprs):
             if not isinstance(e, str) or not e.strip():
                 probs.append(_problem(ann, where, f'expressions[{j}]', f"empty expression {e!r}")); ok = False
+            elif not _text_field(ann, where, f'expressions[{j}]', e, probs): ok = False
     if not ok: return None
     return Target(tid, iid, tuple(float(v) if not isinstance(v, int) else v for v in box), label, coco, tuple(e.strip() for e in exprs))
 
@@ -217,6 +257,7 @@ class Dataset:
     images:dict  # image id → `ImageInfo`
     targets:list  # `Target`s in file order
     meta:dict = field(default_factory=dict)  # the file's other top-level fields (version, description, rules…)
+    image_root:Path|None = None  # the separate folder the image files lie in (`load_dataset(image_root=…)`); None: `root`
 
     def samples(self)->Iterator[Sample]:
         "Every (image, target, expression) triple, in file order."
@@ -243,6 +284,7 @@ class Dataset:
 # %% ../nbs/00_data.ipynb #74332d78
 def load_dataset(path, # a dataset folder holding annotations.json, or the JSON file itself
                  check_files:bool=True, # read each image header to check that its size matches
+                 image_root=None, # a separate folder the `file`s are relative to and confined to (None: the dataset folder)
                 )->Dataset:
     "Load and validate a dataset; raise one `DatasetError` that lists every problem found."
     path = Path(path)
@@ -255,8 +297,13 @@ def load_dataset(path, # a dataset folder holding annotations.json, or the JSON 
     probs = [f"{ann}: top level, field '{k}': missing or not a list" for k in ('images', 'targets') if not isinstance(raw.get(k), list)]
     if probs: raise DatasetError(probs)
     root, images, seen = ann.parent.resolve(), {}, set()
+    if image_root is None: base, what = root, 'the dataset folder'
+    else:
+        base, what = Path(image_root).resolve(), 'the image root'
+        if not base.is_dir(): raise DatasetError([f"image_root {image_root}: no such folder"])
+    _text_field(ann, 'top level', 'name', raw.get('name'), probs)
     for i, rec in enumerate(raw['images']):
-        info = _check_image(rec, i, root, ann, seen, probs, check_files)
+        info = _check_image(rec, i, base, ann, seen, probs, check_files, what)
         if isinstance(rec, dict) and isinstance(rec.get('id'), str): seen.add(rec['id'])
         if info is not None and info.id not in images: images[info.id] = info
     targets, tseen = [], set()
@@ -266,7 +313,7 @@ def load_dataset(path, # a dataset folder holding annotations.json, or the JSON 
         if t is not None: targets.append(t)
     if probs: raise DatasetError(probs)
     meta = {k: v for k, v in raw.items() if k not in ('images', 'targets')}
-    return Dataset(str(raw.get('name', root.name)), root, images, targets, meta)
+    return Dataset(str(raw.get('name', root.name)), root, images, targets, meta, None if image_root is None else base)
 
 # %% ../nbs/00_data.ipynb #695a7cb9
 def bundled_dataset_path(name:str='refexp-real')->Path:

@@ -1,5 +1,6 @@
 "Tests of refexp_explain.data: the bundled dataset, every bad-input case, and image loading."
-import io, json
+import io, json, shutil
+from pathlib import Path
 import numpy as np, pytest
 from PIL import Image
 from refexp_explain.data import load_dataset, load_image, DatasetError, ImageError, Sample, DIFFICULTIES
@@ -134,3 +135,66 @@ def test_arrays():
     assert load_image(np.zeros((3, 3, 1), np.float32)).shape == (3, 3, 3)
     with pytest.raises(ImageError, match='shape'): load_image(np.zeros((3, 3, 5), np.uint8))
     with pytest.raises(ImageError, match='NaN'): load_image(np.full((2, 2), np.nan))
+
+# ---- image files confined to the dataset folder (or to an explicit image root)
+
+@pytest.fixture
+def outside(tmp_path):
+    "A real photo outside the dataset folder (a sibling folder of the copy `ds_copy` makes)."
+    d = tmp_path / 'elsewhere'; d.mkdir()
+    shutil.copy(DATA / 'images' / 'darknet_dog.jpg', d / 'photo.jpg')
+    return d / 'photo.jpg'
+
+def _opened(monkeypatch):
+    "The paths Pillow is asked to open from now on."
+    seen, real = [], Image.open
+    def spy(fp, *a, **kw): seen.append(Path(fp).resolve() if isinstance(fp, (str, Path)) else fp); return real(fp, *a, **kw)
+    monkeypatch.setattr(Image, 'open', spy)
+    return seen
+
+@pytest.mark.parametrize('how', ['dotdot', 'absolute', 'symlink', 'symlinked_folder', 'not_an_image'])
+def test_image_path_outside_the_folder_refused(ds_copy, outside, monkeypatch, how):
+    d, raw, save = ds_copy
+    f = {'dotdot': '../elsewhere/photo.jpg', 'absolute': str(outside), 'not_an_image': '/etc/passwd',
+         'symlink': 'images/link.jpg', 'symlinked_folder': 'out/photo.jpg'}[how]
+    if how == 'symlink': (d / 'images' / 'link.jpg').symlink_to(outside)
+    if how == 'symlinked_folder': (d / 'out').symlink_to(outside.parent, target_is_directory=True)
+    raw['images'][0]['file'] = f; save()
+    opened = _opened(monkeypatch)
+    with pytest.raises(DatasetError) as e: load_dataset(d)
+    bad = [p for p in e.value.problems if 'images[0]' in p]
+    assert len(bad) == 1 and "images[0] (id 'darknet_dog'), field 'file'" in bad[0] and f in bad[0], e.value.problems
+    assert not any(str(p).startswith(str(outside.parent)) or str(p) == '/etc/passwd' for p in opened), opened  # never opened
+
+def test_symlink_inside_the_folder_allowed(ds_copy):
+    d, raw, save = ds_copy
+    (d / 'images' / 'alias.jpg').symlink_to(d / raw['images'][0]['file'])
+    raw['images'][0]['file'] = 'images/alias.jpg'; save()
+    assert load_dataset(d).images['darknet_dog'].path == (d / 'images' / 'darknet_dog.jpg').resolve()
+
+def test_image_root_opt_in(tmp_path, outside):
+    ann = tmp_path / 'annotations-only'; ann.mkdir()
+    raw = json.loads((DATA / 'annotations.json').read_text())
+    raw['images'] = [dict(raw['images'][0], file='photo.jpg')]
+    raw['targets'] = [t for t in raw['targets'] if t['image'] == 'darknet_dog']
+    (ann / 'annotations.json').write_text(json.dumps(raw))
+    with pytest.raises(DatasetError, match='not found'): load_dataset(ann)  # without the opt-in, files are looked for in the dataset folder
+    ds = load_dataset(ann, image_root=outside.parent)
+    assert ds.images['darknet_dog'].path == outside.resolve() and ds.image_root == outside.parent.resolve()
+    assert ds.image('darknet_dog').shape == (576, 768, 3)
+    for f in ('../annotations-only/annotations.json', str(outside)):  # confined to the root as well
+        raw['images'][0]['file'] = f; (ann / 'annotations.json').write_text(json.dumps(raw))
+        with pytest.raises(DatasetError, match='image root'): load_dataset(ann, image_root=outside.parent)
+    with pytest.raises(DatasetError, match='no such folder'): load_dataset(ann, image_root=tmp_path / 'nowhere')
+
+# ---- text that is not Unicode
+
+def test_lone_surrogate_expression_refused(ds_copy):
+    d, raw, save = ds_copy
+    raw['targets'][2]['expressions'][1] = 'the giraffe \ud83d'  # json.dumps writes the escape "\ud83d": valid JSON, not valid text
+    raw['targets'][3]['label'] = 'dog \udcff'; save()
+    with pytest.raises(DatasetError) as e: load_dataset(d)
+    p = e.value.problems
+    assert len(p) == 2 and f"targets[2] (id '{raw['targets'][2]['id']}'), field 'expressions[1]'" in p[0] and '\\ud83d' in p[0] and 'UTF-8' in p[0]
+    assert "field 'label'" in p[1] and '\\xff' in p[1]
+    str(e.value).encode('utf-8')  # the message itself can be printed
