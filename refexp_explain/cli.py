@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from fastcore.imports import IN_NOTEBOOK
 
-from .data import DatasetError, ImageError, bundled_dataset_path, load_dataset, load_image
+from .data import DatasetError, ImageError, bundled_dataset_path, load_dataset, load_image, text_problem
 from .regions import Params
 from . import evaluation as ev
 
@@ -81,9 +81,11 @@ def scorer_from(name:str|None, # a name of `SCORERS` (None or 'concept': the def
 def cmd_evaluate(args)->int:
     "Run the evaluation (and comparisons), write the results folder, print the summary."
     for name in [args.method, *(args.compare or [])]: method_name(name)
+    try: ev.check_threshold(args.threshold)
+    except ValueError as e: raise ValueError(f"--threshold: {e}") from None
     params = params_from(args.set)
     path = Path(args.dataset) if args.dataset else bundled_dataset_path()
-    ds = load_dataset(path)
+    ds = load_dataset(path, image_root=args.image_root)
     if args.images is not None and args.images < 1: raise ValueError(f"--images must be at least 1, got {args.images}")
     if args.jobs == 0: raise ValueError("--jobs must not be 0 (1: one process, N: N workers, -1: all cores)")
     opts = dict(k=args.k, threshold=args.threshold, images=args.images, progress=not args.quiet, n_jobs=args.jobs, scorer=scorer_from(args.scorer))
@@ -114,6 +116,7 @@ def locate(image, # image path or H×W×3 array
     from refexp_explain import gradcam
     from refexp_explain.clusters import run_stages
     if not isinstance(expression, str) or not expression.strip(): raise ValueError("the expression is empty")
+    if text_problem(expression): raise ValueError(f"the expression {text_problem(expression)}")
     params = Params() if params is None else params
     img = load_image(image)
     cache = None if cache is False else (gradcam.HeatmapCache() if cache is None else cache)
@@ -122,6 +125,7 @@ def locate(image, # image path or H×W×3 array
 
 def cmd_locate(args)->int:
     "Print the ranked candidate boxes as JSON and write the figure."
+    if text_problem(args.expression): raise ValueError(f"the expression {text_problem(args.expression)}")
     if not Path(args.image).is_file(): raise FileNotFoundError(f"{args.image}: no such image file")
     if args.top < 1: raise ValueError(f"--top must be at least 1, got {args.top}")
     params = params_from(args.set)
@@ -154,11 +158,12 @@ def build_parser()->argparse.ArgumentParser:
                        epilog='example: refexp-explain evaluate --compare centre --set kernel=15')
     e.add_argument('dataset', nargs='?', metavar='DATASET', help='dataset folder holding annotations.json (default: the bundled data/refexp-real)')
     e.add_argument('--out', default='results', metavar='DIR', help='output folder (default: results/)')
+    e.add_argument('--image-root', metavar='DIR', help="folder the dataset's image files are relative to and must lie in (default: the dataset folder)")
     e.add_argument('--method', default='gradcam', metavar='NAME', help="method to evaluate: gradcam (default), centre, random, or one registered by a plugin (detector)")
     e.add_argument('--compare', action='append', metavar='NAME', help='also run method NAME and compare it with the main one (repeatable)')
     e.add_argument('--set', action='append', metavar='KEY=VALUE', help="change one of the method's parameters (Params), e.g. --set kernel=15 (repeatable)")
     e.add_argument('--k', type=int, default=3, help='candidates looked at per expression (default 3)')
-    e.add_argument('--threshold', type=float, default=0.0, help='a candidate finds the target when S > this (default 0)')
+    e.add_argument('--threshold', type=float, default=0.0, help='a candidate finds the target when S > this, in [-1, 1] (default 0)')
     e.add_argument('--images', type=int, metavar='N', help='evaluate only the first N images (a quick look)')
     e.add_argument('--no-cache', action='store_true', help='do not read or write the heatmap cache ($REFEXP_CACHE)')
     e.add_argument('--scorer', metavar='NAME', help=scorer_help)

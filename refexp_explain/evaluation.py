@@ -24,12 +24,12 @@ from . import gradcam
 
 # %% auto #0
 __all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'QUEUED', 'FISHER_ASIDE', 'SUMMARY_COLUMNS', 'iou', 'diou',
-           'ordinal', 'outcome_labels', 'outcome', 'pointing', 'StatResult', 'expected_counts', 'chi2_independence',
-           'fisher_exact', 'mcnemar', 'choose_test', 'bootstrap_ci', 'Prediction', 'Method', 'register_method',
-           'get_method', 'Upsampled', 'gradcam_method', 'centre_method', 'random_boxes', 'random_method',
-           'score_prediction', 'summarise', 'Results', 'select_images', 'default_workers', 'evaluate', 'Comparison',
-           'compare', 'plot_outcomes', 'show_gallery', 'markdown_table', 'summary_table', 'report_markdown',
-           'save_results', 'load_results']
+           'ordinal', 'outcome_labels', 'outcome', 'check_threshold', 'pointing', 'StatResult', 'expected_counts',
+           'chi2_independence', 'fisher_exact', 'mcnemar', 'choose_test', 'bootstrap_ci', 'Prediction', 'Method',
+           'register_method', 'get_method', 'Upsampled', 'gradcam_method', 'centre_method', 'random_boxes',
+           'random_method', 'score_prediction', 'summarise', 'Results', 'select_images', 'default_workers', 'evaluate',
+           'Comparison', 'compare', 'plot_outcomes', 'show_gallery', 'markdown_table', 'summary_table',
+           'report_markdown', 'save_results', 'load_results']
 
 # %% ../nbs/04_evaluation.ipynb #d70851ed
 def _boxes(boxes, what:str='box')->np.ndarray:
@@ -87,6 +87,14 @@ def outcome(scores, # the S of the ranked candidates, best-ranked first
     for i, s in enumerate(list(scores)[:k]):
         if s > threshold: return ordinal(i + 1)
     return 'none'
+
+def check_threshold(threshold, # the S above which a candidate finds the target
+                   )->float:
+    "`threshold` as a float, if it is a number in [-1, 1] (the range of S = DIoU); ValueError naming it otherwise."
+    ok = isinstance(threshold, (int, float, np.integer, np.floating)) and not isinstance(threshold, (bool, np.bool_))
+    if not ok or not -1 <= float(threshold) <= 1:  # (NaN fails the comparison)
+        raise ValueError(f"threshold must be a number in [-1, 1] (the range of S = DIoU), got {threshold!r}")
+    return float(threshold)
 
 # %% ../nbs/04_evaluation.ipynb #89ebf6c3
 def pointing(heatmap, # H×W map (None when the method gives none)
@@ -503,6 +511,7 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
              **ctx, # more options passed to the method (e.g. seed=0 for 'random'); must be JSON-able
             )->Results:
     "Run `method` over the dataset, image by image, and score every expression."
+    threshold = check_threshold(threshold)
     ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset)
     params = Params() if params is None else params
     if not isinstance(params, Params): raise ValueError(f"params must be a Params, got {type(params).__name__}")
@@ -562,6 +571,7 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
         score_queue()
     wall = time.perf_counter() - t_start
     dinfo = dict(name=ds.name, path=str(ds.root), version=ds.meta.get('version'), images=len(ids), expressions=len(records))
+    if ds.image_root is not None: dinfo['image_root'] = str(ds.image_root)  # (the images' separate folder, for reloading it)
     minfo = dict(name=method, k=int(k), threshold=float(threshold), options=_plain(ctx), wall_seconds=wall,
                  cache=(None if ctx_run.get('cache') is None else str(getattr(ctx_run['cache'], 'root', ctx_run['cache']))) if 'cache' in m.needs else None)
     return Results(dinfo, minfo, params.to_dict(), _versions(scorer), summarise(records, k), records)
@@ -664,7 +674,7 @@ def show_gallery(res:Results, # an evaluation run
     "Images with the target box (green) beside the method's first candidate (red, dashed) (the paper's Fig. 5)."
     import matplotlib.pyplot as plt, matplotlib.patches as mpatches, textwrap
     from PIL import Image
-    ds = dataset if dataset is not None else load_dataset(res.dataset['path'])
+    ds = dataset if dataset is not None else load_dataset(res.dataset['path'], image_root=res.dataset.get('image_root'))
     recs = _gallery_records(res, n)
     nrows = max(1, math.ceil(len(recs) / ncols))
     fig, axs = plt.subplots(nrows, ncols, figsize=(ncols * size, nrows * size * 0.95), squeeze=False)

@@ -56,6 +56,10 @@ def test_evaluate_default_dataset_and_set(capsys, tmp_path, monkeypatch):
     (['locate', '/no/such/image.jpg', 'the dog'], ['no such image']),
     (['evaluate', '--scorer', 'clip', '--images', '1'], ['unknown scorer', 'clip', 'captioner:FOLDER']),
     (['evaluate', '--scorer', 'captioner:/no/such/checkpoint', '--images', '1'], ['/no/such/checkpoint', 'checkpoint folder']),
+    (['evaluate', '--threshold', 'nan'], ['--threshold', 'nan', '[-1, 1]']),
+    (['evaluate', '--threshold', '1.5'], ['--threshold', '1.5', '[-1, 1]']),
+    (['evaluate', '--threshold=-2'], ['--threshold', '-2', '[-1, 1]']),
+    (['locate', str(DATA / 'images' / 'darknet_dog.jpg'), 'the giraffe \udcff\udcfe', '--no-cache'], ['expression', '\\xff\\xfe', 'UTF-8']),
     (['frobnicate'], ['invalid choice']),
     ([], ['required']),
 ])
@@ -102,6 +106,16 @@ def test_python_m():
     assert p.returncode == 0 and 'usage: refexp-explain evaluate' in p.stdout
     p = _subprocess('evaluate', '/no/such/dataset')
     assert p.returncode == 1 and p.stderr.count('\n') == 1 and 'Traceback' not in p.stderr and 'annotations' in p.stderr
+
+def test_non_utf8_expression_subprocess():
+    "The bytes a shell passes for $'the giraffe \\xff\\xfe': refused on one line that names them, before any model is loaded."
+    img = str(DATA / 'images' / 'darknet_dog.jpg').encode()
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.run([sys.executable.encode(), b'-m', b'refexp_explain.cli', b'locate', img, b'the giraffe \xff\xfe', b'--no-cache'],
+                       capture_output=True, env=env, cwd=ROOT, timeout=300)
+    err = p.stderr.decode('utf-8')
+    assert p.returncode == 1 and err.count('\n') == 1 and 'Traceback' not in err and 'internal error' not in err, err
+    assert '\\xff\\xfe' in err and 'UTF-8' in err and p.stdout == b''
 
 def test_console_script():
     # settings.ini declares it, so an install puts it beside this interpreter

@@ -291,6 +291,14 @@ def test_save_and_load(ds, tmp_path):
     with pytest.raises(ValueError, match='missing'): load_results(tmp_path / 'bad.json')
     with pytest.raises(FileNotFoundError): load_results(tmp_path / 'none')
 
+@pytest.mark.parametrize('threshold', [math.nan, 1.5, -1.5, math.inf, True, '0.1'])
+def test_threshold_outside_the_range_of_diou_refused(ds, threshold):
+    with pytest.raises(ValueError, match=r'threshold must be a number in \[-1, 1\]'): evaluate(ds, 'centre', threshold=threshold, progress=False)
+
+def test_threshold_ends_of_the_range(ds):
+    assert evaluate(ds, 'centre', images=1, threshold=1, progress=False).summary['all']['n_none'] == evaluate(ds, 'centre', images=1, progress=False).summary['all']['n']
+    assert evaluate(ds, 'centre', images=1, threshold=-1, progress=False).summary['all']['n_none'] == 0
+
 def test_compare(ds):
     a = evaluate(ds, 'random', progress=False); b = evaluate(ds, 'centre', progress=False)
     c = compare(a, b, n_boot=300)
