@@ -460,7 +460,8 @@ def _lloyd_runs(init, # R×K×5 initial centres
     R, K, D = init.shape[0], init.shape[1], _D
     C_out, it_out = np.empty((R, K, D)), np.zeros(R, np.int64)
     conv, lead = np.zeros(R, np.bool_), np.arange(R)
-    hist, hist_n = np.empty((R, max_iter + 1, K, D)), np.zeros(R, np.int64)  # each run's states
+    # each run's states, allocated as the runs use them (doubled when a run needs more): not max_iter + 1 of them up front
+    hist, hist_n = np.empty((R, min(max_iter + 1, 64), K, D)), np.zeros(R, np.int64)
     last_reloc = np.full(R, -1)  # the last state of each run from which an empty cluster was refilled
     c, W, Sm = np.empty((K, D)), np.empty(K), np.empty((K, D))
     match, ident = np.empty(K, np.int64), np.arange(K)
@@ -483,6 +484,8 @@ def _lloyd_runs(init, # R×K×5 initial centres
                             break
                 if followed: break
             if followed or t == max_iter: break
+            if t == hist.shape[1]:
+                grown = np.empty((R, min(max_iter + 1, 2 * t), K, D)); grown[:, :t] = hist[:, :t]; hist = grown
             hist[r, t] = c; hist_n[r] = t + 1
             _filter_pass(c, n, S, Q, mid, half, off, nb0, start, X, PR, PC, n0, W, Sm, nolab, False, False)
             for j in range(K):

@@ -13,8 +13,8 @@ import cv2
 from numba import njit
 
 # %% auto #0
-__all__ = ['CHOICES', 'FIELDS', 'PRESETS', 'Params', 'check_cam', 'heatmap_colours', 'warm_mask', 'ActiveRegions', 'components',
-           'active_regions', 'num_clusters']
+__all__ = ['CHOICES', 'FIELDS', 'PRESETS', 'RANGES', 'Params', 'check_cam', 'heatmap_colours', 'warm_mask', 'ActiveRegions',
+           'components', 'active_regions', 'num_clusters']
 
 # %% ../nbs/02_regions.ipynb #e3877c81
 CHOICES = {  # allowed values of the fields with a fixed set (colormap: the names of gradcam.COLORMAPS)
@@ -123,6 +123,11 @@ FIELDS = {f.name: {'float': float, 'int': int, 'str': str, 'bool': bool}[f.type]
 PRESETS = {'paper': {}, 'photo': {'features': 'image'}, 'fast': {'path': 'reduced'}}
 
 # %% ../nbs/02_regions.ipynb #8217cca5
+RANGES = {  # field → (lowest, highest) value that can run (see the table above)
+    't_h': (0, 1), 't_m': (0, 1), 'min_area': (1, 64_000_000), 'kernel': (1, 255), 'sigma': (0, 255), 'w_r': (0, 1), 'w_g': (0, 1),
+    'max_iter': (1, 10_000), 'n_init': (1, 1_000), 'tol': (0, 1), 'seed': (0, 2**32 - 1), 'xy_weight': (0, 100), 'reduced_side': (8, 8192),
+}
+
 def _check(name:str, v:Any)->Any:
     "Validate (and normalise the type of) field `name`'s value `v`; ValueError naming both."
     t = FIELDS[name]
@@ -136,18 +141,15 @@ def _check(name:str, v:Any)->Any:
         if v not in choices: raise bad(f"must be one of {list(choices)}")
         return v
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)): raise bad("must be a number")
-    if not math.isfinite(v): raise bad("must be finite")
+    if isinstance(v, (float, np.floating)) and not math.isfinite(v): raise bad("must be finite")
     if t is int:
-        if float(v) != int(v): raise bad("must be an integer")
+        if isinstance(v, (float, np.floating)) and not float(v).is_integer(): raise bad("must be an integer")
         v = int(v)
         if name in CHOICES and v not in CHOICES[name]: raise bad(f"must be one of {list(CHOICES[name])}")
-        lo = {'min_area': 1, 'kernel': 1, 'max_iter': 1, 'n_init': 1, 'seed': 0, 'reduced_side': 8}.get(name)
-        if lo is not None and v < lo: raise bad(f"must be ≥ {lo}")
         if name == 'kernel' and v % 2 == 0: raise bad("the Gaussian kernel size must be odd")
-        return v
-    v = float(v)
-    if name in ('t_h', 't_m') and not 0 <= v <= 1: raise bad("thresholds must lie in [0, 1]")
-    if v < 0: raise bad("must be ≥ 0")
+    else: v = float(v)
+    lo, hi = RANGES.get(name, (-math.inf, math.inf))
+    if not lo <= v <= hi: raise bad(f"must lie in [{lo}, {hi}] (the range that can run: see RANGES)")
     return v
 
 # %% ../nbs/02_regions.ipynb #b3666fd0

@@ -307,3 +307,29 @@ def test_random_pixels_is_scikit_learns_draw_memoised_read_only():
     a = random_pixels(5000, 4, 3, 7)
     assert np.array_equal(a, ref) and not a.flags.writeable and random_pixels(5000, 4, 3, 7) is a
     assert not np.array_equal(random_pixels(5000, 4, 3, 8), a)
+
+
+def test_run_history_allocated_as_used():
+    "Lloyd's kernel keeps each run's past states: a huge max_iter (which Params no longer allows, but the kernel takes) is not allocated up front (it was: MemoryError), and the history, grown as runs need it, follows equal runs as before."
+    st = run_stages(TOUCH)
+    G = GridKMeans(st.colours, st.mask, *xy_scale(st.mask.shape))
+    init = G.random_init(10, 10, 0)  # K = 10, tol 0: runs of 28–137 iterations, past the 64 states first allocated
+    c, inertia, iters = G.fit(init, 100_000_000, 0.0)
+    assert iters.max() > 64
+    for i in range(len(init)):  # each run alone (nothing to follow) ends where it ended among the others
+        c1, in1, it1 = G.fit(init[i:i + 1], 100_000_000, 0.0)
+        assert it1[0] == iters[i] and in1[0] == pytest.approx(inertia[i], rel=1e-12)
+    ref = G.fit(init, 300, 1e-4)
+    for got, want in zip(G.fit(init, 100_000_000, 1e-4), ref): assert np.array_equal(got, want)
+
+
+def test_params_range_ends_run():
+    "The ends of Params' ranges run through stages 2–3 (a small map, so that n_init = 1000 and kernel = 255 stay quick)."
+    cam = synth((40, 40, 12, 1.0), (80, 120, 10, 0.8))
+    base = run_stages(cam)
+    for ch in (dict(max_iter=10_000, tol=0.0), dict(n_init=1000), dict(kernel=255, sigma=255.0), dict(seed=2**32 - 1),
+               dict(xy_weight=100.0), dict(path='reduced', reduced_side=8192), dict(path='reduced', reduced_side=8),
+               dict(w_r=0.0, w_g=0.0), dict(min_area=64_000_000), dict(tol=1.0), dict(max_iter=1, n_init=1)):
+        st = run_stages(cam, Params().replace(**ch))
+        assert st.k >= 1 and all(np.isfinite(c.activation) for c in st.candidates), ch
+    assert base.candidates

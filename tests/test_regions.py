@@ -117,3 +117,24 @@ def test_components_on_the_bounding_box_are_the_whole_images():
             assert np.array_equal(l, ref_l) and np.array_equal(s, ref_s[1:])
     l, s = components(np.zeros((8, 9), bool))
     assert not l.any() and l.dtype == np.int32 and s.shape == (0, 5)
+
+
+@pytest.mark.parametrize('changes, words', [
+    (dict(max_iter=100_000_000), ['max_iter=100000000', '[1, 10000]']), (dict(n_init=100_000), ['n_init=100000', '[1, 1000]']),
+    (dict(seed=2**32), ['seed=4294967296']), (dict(seed=10**400), ['seed']), (dict(kernel=257), ['kernel=257', '[1, 255]']),
+    (dict(w_r=2.0), ['w_r=2.0', '[0, 1]']), (dict(sigma=1e9), ['sigma']), (dict(tol=5.0), ['tol']), (dict(xy_weight=1e6), ['xy_weight']),
+    (dict(reduced_side=100_000), ['reduced_side']), (dict(min_area=10**9), ['min_area']),
+])
+def test_values_outside_the_range_that_can_run(changes, words):
+    "Values that passed validation and then died (MemoryError), ran without end, or failed deep inside NumPy (a seed ≥ 2³²)."
+    with pytest.raises(ValueError) as e: Params().replace(**changes)
+    assert all(w in str(e.value) for w in words), str(e.value)
+    with pytest.raises(ValueError): Params().replace(**{k: str(v) for k, v in changes.items()})  # as --set gives them
+
+
+def test_every_range_end_runs():
+    from refexp_explain.regions import RANGES
+    for name, (lo, hi) in RANGES.items():
+        for v in (lo, hi):
+            if name == 'kernel' and v % 2 == 0: continue
+            assert getattr(Params().replace(**{name: v}), name) == v, name
