@@ -28,7 +28,7 @@ __all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'QUEUED', 'FISHER_
            'chi2_independence', 'fisher_exact', 'mcnemar', 'choose_test', 'bootstrap_ci', 'Prediction', 'Method',
            'register_method', 'get_method', 'Upsampled', 'gradcam_method', 'centre_method', 'random_boxes',
            'random_method', 'score_prediction', 'summarise', 'Results', 'select_images', 'default_workers', 'evaluate',
-           'Comparison', 'compare', 'plot_outcomes', 'show_gallery', 'markdown_table', 'summary_table',
+           'Comparison', 'compare', 'plot_outcomes', 'show_gallery', 'markdown_table', 'atomic_write', 'summary_table',
            'report_markdown', 'save_results', 'load_results']
 
 # %% ../nbs/04_evaluation.ipynb #d70851ed
@@ -714,11 +714,28 @@ def markdown_table(df:pd.DataFrame, # the table
     lines = ['| ' + ' | '.join(cols) + ' |', '|' + '|'.join(['---'] * len(cols)) + '|']
     return '\n'.join(lines + ['| ' + ' | '.join(r) + ' |' for r in rows])
 
+_TMP = '.tmp'  # suffix of the temporary files `atomic_write` makes (hidden: `.NAME.<random>.tmp`)
+
+def atomic_write(path, # the file to write
+                 write:Callable, # write(tmp): writes the whole content to the temporary path `tmp`
+                )->Path:
+    "Write `path` through a temporary file in its folder renamed over it (os.replace): it is never seen half-written; on failure the temporary file is removed and `path` left as it was."
+    path = Path(path)
+    tmp = path.with_name(f'.{path.name}.{os.getpid()}-{os.urandom(4).hex()}{_TMP}')  # (created by `write`, so with the umask's permissions)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True); raise
+    return path
+
+def _write_text(path, text:str)->Path: return atomic_write(path, lambda tmp: tmp.write_text(text, encoding='utf-8'))
+
 def _records_csv(res:Results, path:Path):
     df = res.frame()
     for c in ('box', 'candidates', 'scores', 'ious'):
         if c in df: df[c] = df[c].map(json.dumps)
-    df.to_csv(path, index=False)
+    atomic_write(path, lambda tmp: df.to_csv(tmp, index=False))
 
 SUMMARY_COLUMNS = ('n', 'hit@1', 'hit@3', 'none', 'pointing', 'iou@0.5', 'mean_S')  # the columns the report and the CLI show
 
@@ -762,28 +779,31 @@ def save_results(res:Results, # the main run
                  figures:bool=True, # draw outcomes.png and gallery.png
                  n_boot:int=2000, # bootstrap resamples of the comparisons
                 )->dict: # name → path of everything written
-    "Write results.json, records.csv, report.md and figures (and the other runs and comparisons) to `out`."
+    "Write records.csv, figures, report.md (and the other runs and comparisons) to `out`, each atomically, and results.json last."
     out = Path(out); out.mkdir(parents=True, exist_ok=True)
     paths = {'results': out / 'results.json', 'records': out / 'records.csv', 'report': out / 'report.md'}
-    paths['results'].write_text(json.dumps(res.to_dict(), indent=1))
+    paths['results'].unlink(missing_ok=True)  # a folder with a results.json is a complete save: not while this one is under way
+    for stale in out.glob(f'.*{_TMP}'): stale.unlink(missing_ok=True)  # what a killed save left
     _records_csv(res, paths['records'])
     comparisons = []
     for o in others:
         sub = out / o.name if o.name != res.name else out / (o.name + '-b')
         sub.mkdir(exist_ok=True)
-        (sub / 'results.json').write_text(json.dumps(o.to_dict(), indent=1)); _records_csv(o, sub / 'records.csv')
+        (sub / 'results.json').unlink(missing_ok=True)
+        _records_csv(o, sub / 'records.csv'); _write_text(sub / 'results.json', json.dumps(o.to_dict(), indent=1))
         paths[f'results-{o.name}'] = sub / 'results.json'
         c = compare(res, o, n_boot=n_boot); comparisons.append(c)
-        paths[f'comparison-{o.name}'] = out / f'comparison-{o.name}.json'
-        paths[f'comparison-{o.name}'].write_text(json.dumps(c.to_dict(), indent=1))
+        paths[f'comparison-{o.name}'] = _write_text(out / f'comparison-{o.name}.json', json.dumps(c.to_dict(), indent=1))
     figs = {}
     if figures:
         import matplotlib.pyplot as plt
-        fig = plot_outcomes([res, *others]); fig.savefig(out / 'outcomes.png', dpi=120); plt.close(fig)
-        figs['Outcomes (Fig. 4)'] = paths['outcomes'] = out / 'outcomes.png'
-        fig = show_gallery(res, dataset); fig.savefig(out / 'gallery.png', dpi=100); plt.close(fig)
-        figs[f'First candidates of {res.name} (Fig. 5)'] = paths['gallery'] = out / 'gallery.png'
-    paths['report'].write_text(report_markdown(res, others, comparisons, {t: p.name for t, p in figs.items()}))
+        def save(fig, name, dpi):
+            try: return atomic_write(out / name, lambda tmp: fig.savefig(tmp, dpi=dpi, format='png'))
+            finally: plt.close(fig)
+        figs['Outcomes (Fig. 4)'] = paths['outcomes'] = save(plot_outcomes([res, *others]), 'outcomes.png', 120)
+        figs[f'First candidates of {res.name} (Fig. 5)'] = paths['gallery'] = save(show_gallery(res, dataset), 'gallery.png', 100)
+    _write_text(paths['report'], report_markdown(res, others, comparisons, {t: p.name for t, p in figs.items()}))
+    _write_text(paths['results'], json.dumps(res.to_dict(), indent=1))  # last: its presence says the rest is complete
     return paths
 
 def load_results(path, # results.json, or a folder holding one

@@ -1,5 +1,5 @@
 "Tests of refexp_explain.evaluation: scores, statistics against R, methods, the evaluation run, saving and loading."
-import itertools, json, math
+import itertools, json, math, os
 from pathlib import Path
 import numpy as np, pandas as pd, pytest
 from scipy import stats
@@ -298,6 +298,82 @@ def test_threshold_outside_the_range_of_diou_refused(ds, threshold):
 def test_threshold_ends_of_the_range(ds):
     assert evaluate(ds, 'centre', images=1, threshold=1, progress=False).summary['all']['n_none'] == evaluate(ds, 'centre', images=1, progress=False).summary['all']['n']
     assert evaluate(ds, 'centre', images=1, threshold=-1, progress=False).summary['all']['n_none'] == 0
+
+# --- atomic results -----------------------------------------------------------------------------------------------------
+
+def _complete_or_absent(out):
+    "The invariant of a results folder: no temporary file left, and results.json either absent or complete beside its report and records."
+    assert not list(out.rglob('.*.tmp')), list(out.rglob('*'))
+    if (out / 'results.json').exists():
+        load_results(out)  # parses, with every part
+        assert (out / 'report.md').is_file() and (out / 'records.csv').is_file()
+
+def test_failing_figure_leaves_no_results(ds, tmp_path, monkeypatch):
+    "A figure writer that raises: the save fails, and leaves neither a results.json nor a temporary file (an earlier save's results.json included)."
+    a = evaluate(ds, 'centre', images=2, progress=False)
+    out = tmp_path / 'out'
+    save_results(a, out, dataset=ds, figures=False)
+    assert (out / 'results.json').is_file()
+    import matplotlib.figure
+    def broken(self, fname, **kw):
+        with open(fname, 'wb') as f: f.write(b'\x89PNG half a figure')
+        raise OSError('disk full (injected)')
+    monkeypatch.setattr(matplotlib.figure.Figure, 'savefig', broken)
+    with pytest.raises(OSError, match='injected'): save_results(a, out, dataset=ds)
+    assert not (out / 'results.json').exists() and not (out / 'outcomes.png').exists()
+    _complete_or_absent(out)
+
+_SAVE_CHILD = """
+import os, signal, sys, resource
+from refexp_explain import evaluation as ev
+from refexp_explain.data import load_dataset
+ds = load_dataset(sys.argv[1]); res = ev.evaluate(ds, 'random', progress=False)
+if sys.argv[3] == 'fsize':  # files may grow to this many bytes, no more (a full disk, as the kernel does it: EFBIG)
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN); lim = int(sys.argv[4]); resource.setrlimit(resource.RLIMIT_FSIZE, (lim, lim))
+else:  # SIGKILL in the middle of writing one output (argv[4], or the temporary file for it): part of it written
+    import builtins, io
+    target, real_open = os.path.abspath(os.path.join(sys.argv[2], sys.argv[4])), io.open
+    def dying_open(file, mode='r', *a, **kw):
+        f = real_open(file, mode, *a, **kw)
+        if isinstance(file, (str, os.PathLike)) and ('w' in mode or 'x' in mode):
+            d, b = os.path.split(os.path.abspath(os.fspath(file)))
+            if os.path.join(d, b) == target or (d == os.path.dirname(target) and b.startswith('.' + os.path.basename(target) + '.')):
+                f.write(b'{"dataset": ' if 'b' in mode else '{"dataset": '); f.flush(); os.kill(os.getpid(), signal.SIGKILL)
+        return f
+    builtins.open = io.open = dying_open
+ev.save_results(res, sys.argv[2], others=[ev.evaluate(ds, 'centre', progress=False)], dataset=ds, figures=False, n_boot=50)
+"""
+
+def _save_child(tmp_path, *args):
+    import subprocess, sys
+    from conftest import ROOT
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, '-c', _SAVE_CHILD, str(DATA), str(tmp_path / 'out'), *args], capture_output=True, text=True, env=env, timeout=300)
+
+@pytest.mark.parametrize('name', ['records.csv', 'report.md', 'results.json'])
+def test_kill_during_save(ds, tmp_path, name):
+    "SIGKILL while one output is half written: no results.json (each of these is written before it is complete), no truncated output; the next save cleans up."
+    p = _save_child(tmp_path, 'kill', name)
+    assert p.returncode == -9, p.stderr
+    out = tmp_path / 'out'
+    assert not (out / 'results.json').exists() and not (out / name).exists(), sorted(f.name for f in out.iterdir())
+    assert list(out.glob(f'.{name}.*.tmp'))  # the half-written file is the temporary one
+    save_results(evaluate(ds, 'centre', images=1, progress=False), out, figures=False)
+    _complete_or_absent(out); assert (out / 'results.json').is_file()
+
+def test_disk_full_during_results_json(tmp_path):
+    "A write that fails part way (files limited below results.json's size): no truncated results.json, no temporary file."
+    full = tmp_path / 'full'
+    p = _save_child(full, 'fsize', str(2 ** 40))
+    assert p.returncode == 0, p.stderr
+    sizes = {str(f.relative_to(full / 'out')): f.stat().st_size for f in (full / 'out').rglob('*') if f.is_file()}
+    small = max(v for k, v in sizes.items() if not k.endswith('results.json'))
+    assert min(sizes['results.json'], sizes['centre/results.json']) > 1.2 * small, sizes
+    p = _save_child(tmp_path, 'fsize', str((min(sizes['results.json'], sizes['centre/results.json']) + small) // 2))
+    assert p.returncode != 0 and 'File too large' in p.stderr, p.stderr
+    out = tmp_path / 'out'
+    assert (out / 'records.csv').is_file() and not list(out.rglob('results.json'))  # the first results.json failed part way
+    _complete_or_absent(out); _complete_or_absent(out / 'centre')
 
 def test_compare(ds):
     a = evaluate(ds, 'random', progress=False); b = evaluate(ds, 'centre', progress=False)
