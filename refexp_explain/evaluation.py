@@ -13,7 +13,7 @@ from typing import Callable, Sequence
 import numpy as np
 import pandas as pd
 from scipy import stats
-from scipy.special import gammaln
+from scipy.special import gammaln, logsumexp
 from tqdm.auto import tqdm
 
 from .data import DIFFICULTIES, Dataset, Sample, load_dataset, load_image
@@ -23,13 +23,13 @@ from .clusters import find_candidates, candidate_boxes
 from . import gradcam
 
 # %% auto #0
-__all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'QUEUED', 'SUMMARY_COLUMNS', 'iou', 'diou', 'ordinal',
-           'outcome_labels', 'outcome', 'pointing', 'StatResult', 'expected_counts', 'chi2_independence',
-           'fisher_exact', 'mcnemar', 'choose_test', 'bootstrap_ci', 'Prediction', 'Method', 'register_method',
-           'get_method', 'Upsampled', 'gradcam_method', 'centre_method', 'random_boxes', 'random_method',
-           'score_prediction', 'summarise', 'Results', 'select_images', 'default_workers', 'evaluate', 'Comparison',
-           'compare', 'plot_outcomes', 'show_gallery', 'markdown_table', 'summary_table', 'report_markdown',
-           'save_results', 'load_results']
+__all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'QUEUED', 'FISHER_ASIDE', 'SUMMARY_COLUMNS', 'iou', 'diou',
+           'ordinal', 'outcome_labels', 'outcome', 'check_threshold', 'pointing', 'StatResult', 'expected_counts',
+           'chi2_independence', 'fisher_exact', 'mcnemar', 'choose_test', 'bootstrap_ci', 'Prediction', 'Method',
+           'register_method', 'get_method', 'Upsampled', 'gradcam_method', 'centre_method', 'random_boxes',
+           'random_method', 'score_prediction', 'summarise', 'Results', 'select_images', 'default_workers', 'evaluate',
+           'Comparison', 'compare', 'plot_outcomes', 'show_gallery', 'markdown_table', 'atomic_write', 'summary_table',
+           'report_markdown', 'save_results', 'load_results']
 
 # %% ../nbs/04_evaluation.ipynb #d70851ed
 def _boxes(boxes, what:str='box')->np.ndarray:
@@ -87,6 +87,14 @@ def outcome(scores, # the S of the ranked candidates, best-ranked first
     for i, s in enumerate(list(scores)[:k]):
         if s > threshold: return ordinal(i + 1)
     return 'none'
+
+def check_threshold(threshold, # the S above which a candidate finds the target
+                   )->float:
+    "`threshold` as a float, if it is a number in [-1, 1] (the range of S = DIoU); ValueError naming it otherwise."
+    ok = isinstance(threshold, (int, float, np.integer, np.floating)) and not isinstance(threshold, (bool, np.bool_))
+    if not ok or not -1 <= float(threshold) <= 1:  # (NaN fails the comparison)
+        raise ValueError(f"threshold must be a number in [-1, 1] (the range of S = DIoU), got {threshold!r}")
+    return float(threshold)
 
 # %% ../nbs/04_evaluation.ipynb #89ebf6c3
 def pointing(heatmap, # H×W map (None when the method gives none)
@@ -146,29 +154,78 @@ def chi2_independence(table, # r×c table of counts
 # %% ../nbs/04_evaluation.ipynb #a599af37
 def _log_choose(n, k): return gammaln(np.asarray(n) + 1.0) - gammaln(np.asarray(k) + 1.0) - gammaln(np.asarray(n) - np.asarray(k) + 1.0)
 
+def _tails(ms:np.ndarray, a:int, b:int, la:np.ndarray, lb:np.ndarray)->tuple:
+    "For each m of `ms`, of x ~ hypergeometric (x from a column of total a, m − x from one of total b), over x = 0..a: the log-pmf's maximum (less log C(a+b, m)), and the cumulative sums of exp(log-pmf − max) from the left and from the right."
+    x = np.arange(a + 1)
+    y = ms[:, None] - x
+    g = np.where((y >= 0) & (y <= b), la[x] + lb[np.clip(y, 0, b)], -np.inf)
+    top = g.max(1, keepdims=True)
+    e = np.exp(g - top)
+    return top[:, 0], e.cumsum(1), e[:, ::-1].cumsum(1)[:, ::-1]
+
+def _bisect(f, ok_end:np.ndarray, bad_end:np.ndarray, thr:float)->np.ndarray:
+    "Per element: the x nearest `bad_end` with f(x) ≤ thr, where f ≤ thr holds from `ok_end` (a sentinel just outside the range) up to it and not after."
+    ok_end, bad_end = ok_end.copy(), bad_end.copy()
+    while True:
+        go = np.abs(bad_end - ok_end) > 1
+        if not go.any(): return ok_end
+        mid = (ok_end + bad_end) // 2
+        ok = f(mid) <= thr
+        ok_end, bad_end = np.where(go & ok, mid, ok_end), np.where(go & ~ok, mid, bad_end)
+
+def _last_two(s:np.ndarray, lp:np.ndarray, # partial tables: first-row sums and log-weights over the enumerated columns
+              r1:int, a:int, b:int, # the first row's total; the totals of the last two columns (a ≤ b)
+              la:np.ndarray, lb:np.ndarray, # log C(a, x) for x = 0..a, log C(b, y) for y = 0..b
+              thr:float, log_norm:float, # the observed table's log-weight (with R's tolerance); log C(N, r1)
+              cells:int=4_000_000, # the most hypergeometric tail sums held at once
+             )->np.ndarray: # per partial table: log of the probability of its completions no more probable than the observed table
+    "Fisher's p-value's part from each partial table, its last two columns summed in closed form (two hypergeometric tails)."
+    m = r1 - s  # what the first row still needs: x from the a-column, m − x from the b-column
+    lo, hi = np.maximum(0, m - b), np.minimum(a, m)
+    mode = np.clip((m + 1) * (a + 1) // (a + b + 2), lo, hi)  # f rises up to the mode and falls after it
+    f = lambda x: lp + la[np.clip(x, lo, hi)] + lb[m - np.clip(x, lo, hi)]  # a full table's log-weight, summed as the observed one's
+    L = _bisect(f, lo - 1, mode + 1, thr)  # the left tail lo..L
+    R = _bisect(f, hi + 1, mode, thr)  # the right tail R..hi
+    um, inv = np.unique(m, return_inverse=True)
+    logp, step = np.full(m.size, -np.inf), max(1, cells // (a + 1))
+    for i in range(0, um.size, step):  # the partial tables that share an m share its hypergeometric: its tail sums, once per m
+        top, left, right = _tails(um[i:i + step], a, b, la, lb)
+        sel = (inv >= i) & (inv < i + step); q = inv[sel] - i
+        Ls, Rs = L[sel], R[sel]
+        tail = np.where(Ls >= 0, left[q, np.clip(Ls, 0, a)], 0.0) + np.where(Rs <= a, right[q, np.clip(Rs, 0, a)], 0.0)
+        with np.errstate(divide='ignore'): logp[sel] = lp[sel] + top[q] + np.log(tail) - log_norm
+    return logp
+
 def fisher_exact(table, # 2×C (or R×2) table of counts
-                 max_tables:int=50_000_000, # refuse tables whose enumeration would hold more partial tables than this
+                 max_tables:int=20_000_000, # refuse tables whose enumeration (of all columns but the two largest) would hold more partial tables than this
                 )->StatResult:
-    "Fisher's exact test of a 2×C table by enumerating every table with its margins (Freeman–Halton); two-sided, as R's `fisher.test`."
+    "Fisher's exact test of a 2×C table (Freeman–Halton), two-sided as R's `fisher.test`: the smaller columns enumerated, the two largest summed as hypergeometric tails."
     t = _table(table)
     if t.shape[0] != 2 and t.shape[1] == 2: t = t.T
     if t.shape[0] != 2: raise ValueError(f"table: the exact test is implemented for 2×C tables, got shape {t.shape}")
+    t = t[:, np.argsort(t.sum(0), kind='stable')]  # columns by total: the two largest are summed in closed form
     cols, r1, n = t.sum(0), int(t[0].sum()), int(t.sum())
-    log_norm = _log_choose(n, r1)
-    log_obs = _log_choose(cols, t[0]).sum() - log_norm
+    log_norm = float(_log_choose(n, r1))
+    lc = [_log_choose(c, np.arange(c + 1)) for c in cols]  # log C(c_j, x) for every x: the same numbers for every table
+    log_obs = 0.0
+    for j in range(len(cols)): log_obs = log_obs + lc[j][t[0, j]]  # (summed in the order the tables' weights are)
+    thr = log_obs + math.log1p(1e-7)  # R's relative tolerance on "no more probable"
     rest = np.concatenate([cols[::-1].cumsum()[::-1][1:], [0]])  # rest[j] = total of the columns after j
-    s, lp = np.zeros(1, np.int64), np.zeros(1)  # partial first-row sums and their log-probabilities
-    for j in range(len(cols) - 1):
+    s, lp = np.zeros(1, np.int64), np.zeros(1)  # partial first-row sums and their log-weights
+    for j in range(len(cols) - 2):
         x = np.arange(cols[j] + 1)
         if s.size * x.size > max_tables:
             raise ValueError(f"table: exact enumeration needs more than {max_tables} partial tables ({t.tolist()}); use chi2_independence")
-        s2, lp2 = (s[:, None] + x).ravel(), (lp[:, None] + _log_choose(cols[j], x)).ravel()
+        s2, lp2 = (s[:, None] + x).ravel(), (lp[:, None] + lc[j][x]).ravel()
         keep = (s2 <= r1) & (s2 + rest[j] >= r1)
         s, lp = s2[keep], lp2[keep]
-    lp = lp + _log_choose(cols[-1], r1 - s) - log_norm
-    p = np.exp(lp)
-    pvalue = float(min(1.0, p[p <= math.exp(log_obs) * (1 + 1e-7)].sum()))
-    return StatResult(f"Fisher's exact test (2×{t.shape[1]}, Freeman–Halton enumeration of {p.size} tables)", float(math.exp(log_obs)), pvalue)
+    order = np.argsort(s, kind='stable'); s, lp = s[order], lp[order]  # by m, so that each chunk holds few values of m
+    chunk = 1_000_000
+    logp = np.concatenate([_last_two(s[i:i + chunk], lp[i:i + chunk], r1, int(cols[-2]), int(cols[-1]), lc[-2], lc[-1], thr, log_norm)
+                           for i in range(0, s.size, chunk)])
+    pvalue = float(min(1.0, np.exp(logsumexp(logp)))) if np.isfinite(logp).any() else 0.0
+    return StatResult(f"Fisher's exact test (2×{t.shape[1]}, Freeman–Halton: {s.size} partial tables, the last two columns in closed form)",
+                      float(math.exp(log_obs - log_norm)), pvalue)
 
 # %% ../nbs/04_evaluation.ipynb #b025b7c9
 def mcnemar(table, # 2×2 table of paired outcomes: [[both, A only], [B only, neither]]
@@ -454,6 +511,7 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
              **ctx, # more options passed to the method (e.g. seed=0 for 'random'); must be JSON-able
             )->Results:
     "Run `method` over the dataset, image by image, and score every expression."
+    threshold = check_threshold(threshold)
     ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset)
     params = Params() if params is None else params
     if not isinstance(params, Params): raise ValueError(f"params must be a Params, got {type(params).__name__}")
@@ -513,6 +571,7 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
         score_queue()
     wall = time.perf_counter() - t_start
     dinfo = dict(name=ds.name, path=str(ds.root), version=ds.meta.get('version'), images=len(ids), expressions=len(records))
+    if ds.image_root is not None: dinfo['image_root'] = str(ds.image_root)  # (the images' separate folder, for reloading it)
     minfo = dict(name=method, k=int(k), threshold=float(threshold), options=_plain(ctx), wall_seconds=wall,
                  cache=(None if ctx_run.get('cache') is None else str(getattr(ctx_run['cache'], 'root', ctx_run['cache']))) if 'cache' in m.needs else None)
     return Results(dinfo, minfo, params.to_dict(), _versions(scorer), summarise(records, k), records)
@@ -529,6 +588,14 @@ class Comparison:
     def to_dict(self)->dict:
         return _plain(dict(a=self.a, b=self.b, tables={d: t.to_dict(orient='index') for d, t in self.tables.items()},
                            tests=self.tests.reset_index().to_dict(orient='records'), intervals=self.intervals.to_dict(orient='records')))
+
+FISHER_ASIDE = 2_000_000  # partial tables: Fisher's p beside an applicable chi-square is computed up to this size, NaN beyond
+
+def _fisher_p(table:np.ndarray, needed:bool)->float:
+    "Fisher's exact p-value: always where it is the test that applies, within `FISHER_ASIDE` partial tables (else NaN) where it is not."
+    if needed: return fisher_exact(table).pvalue
+    try: return fisher_exact(table, max_tables=FISHER_ASIDE).pvalue
+    except ValueError: return math.nan
 
 def compare(a:Results, # a run of one method
             b:Results, # a run of another method on the same expressions
@@ -550,11 +617,11 @@ def compare(a:Results, # a run of one method
         tables[d] = tab
         ha = np.array([ra[s]['outcome'] != 'none' for s in keys]); hb = np.array([rb[s]['outcome'] != 'none' for s in keys])
         pair = [[int((ha & hb).sum()), int((ha & ~hb).sum())], [int((~ha & hb).sum()), int((~ha & ~hb).sum())]]
-        ch, fi = chi2_independence(tab.values), fisher_exact(tab.values)
+        test = choose_test(tab.values)  # the paper's rule: chi-square where every expected count is ≥ 5, Fisher otherwise
+        ch, fisher_p = chi2_independence(tab.values), _fisher_p(tab.values, test == 'fisher')
         mc, mx = mcnemar(pair), mcnemar(pair, exact=True)
-        test = choose_test(tab.values)
-        tests.append(dict(difficulty=d, n=len(keys), chi2=ch.statistic, chi2_df=ch.df, chi2_p=ch.pvalue, fisher_p=fi.pvalue,
-                          test=test, p=fi.pvalue if test == 'fisher' else ch.pvalue, a_only=pair[0][1], b_only=pair[1][0],
+        tests.append(dict(difficulty=d, n=len(keys), chi2=ch.statistic, chi2_df=ch.df, chi2_p=ch.pvalue, fisher_p=fisher_p,
+                          test=test, p=fisher_p if test == 'fisher' else ch.pvalue, a_only=pair[0][1], b_only=pair[1][0],
                           mcnemar=mc.statistic, mcnemar_p=mc.pvalue, mcnemar_exact_p=mx.pvalue))
         groups = [ra[s]['image'] for s in keys]
         for fig, hit in (('hit@1', lambda r: r['outcome'] == '1st'), (f'hit@{k}', lambda r: r['outcome'] != 'none')):
@@ -607,7 +674,7 @@ def show_gallery(res:Results, # an evaluation run
     "Images with the target box (green) beside the method's first candidate (red, dashed) (the paper's Fig. 5)."
     import matplotlib.pyplot as plt, matplotlib.patches as mpatches, textwrap
     from PIL import Image
-    ds = dataset if dataset is not None else load_dataset(res.dataset['path'])
+    ds = dataset if dataset is not None else load_dataset(res.dataset['path'], image_root=res.dataset.get('image_root'))
     recs = _gallery_records(res, n)
     nrows = max(1, math.ceil(len(recs) / ncols))
     fig, axs = plt.subplots(nrows, ncols, figsize=(ncols * size, nrows * size * 0.95), squeeze=False)
@@ -647,11 +714,28 @@ def markdown_table(df:pd.DataFrame, # the table
     lines = ['| ' + ' | '.join(cols) + ' |', '|' + '|'.join(['---'] * len(cols)) + '|']
     return '\n'.join(lines + ['| ' + ' | '.join(r) + ' |' for r in rows])
 
+_TMP = '.tmp'  # suffix of the temporary files `atomic_write` makes (hidden: `.NAME.<random>.tmp`)
+
+def atomic_write(path, # the file to write
+                 write:Callable, # write(tmp): writes the whole content to the temporary path `tmp`
+                )->Path:
+    "Write `path` through a temporary file in its folder renamed over it (os.replace): it is never seen half-written; on failure the temporary file is removed and `path` left as it was."
+    path = Path(path)
+    tmp = path.with_name(f'.{path.name}.{os.getpid()}-{os.urandom(4).hex()}{_TMP}')  # (created by `write`, so with the umask's permissions)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True); raise
+    return path
+
+def _write_text(path, text:str)->Path: return atomic_write(path, lambda tmp: tmp.write_text(text, encoding='utf-8'))
+
 def _records_csv(res:Results, path:Path):
     df = res.frame()
     for c in ('box', 'candidates', 'scores', 'ious'):
         if c in df: df[c] = df[c].map(json.dumps)
-    df.to_csv(path, index=False)
+    atomic_write(path, lambda tmp: df.to_csv(tmp, index=False))
 
 SUMMARY_COLUMNS = ('n', 'hit@1', 'hit@3', 'none', 'pointing', 'iou@0.5', 'mean_S')  # the columns the report and the CLI show
 
@@ -676,7 +760,9 @@ def report_markdown(res:Results, others:Sequence=(), comparisons:Sequence=(), fi
     for c in comparisons:
         L += [f"## `{c.a}` versus `{c.b}`", '',
               "Method × outcome tables by difficulty; chi-square (no continuity correction beyond 2×2) and Fisher's exact test "
-              "(Freeman–Halton); `test` is the one that applies (Fisher where an expected count is below 5) and `p` its p-value. "
+              "(Freeman–Halton); `test` is the test used, by the paper's rule (`chi2` where every expected count is at least 5, "
+              "`fisher` where one is below), and `p` its p-value (`fisher_p` is `–` where the chi-square test applies and the exact "
+              "enumeration would be large). "
               f"McNemar's test compares the paired hit@{res.k} outcomes (`a_only` / `b_only`: found by one method only).", '',
               markdown_table(c.tests, 4), '']
         for d, t in c.tables.items(): L += [f"**{d}**", '', markdown_table(t), '']
@@ -693,28 +779,31 @@ def save_results(res:Results, # the main run
                  figures:bool=True, # draw outcomes.png and gallery.png
                  n_boot:int=2000, # bootstrap resamples of the comparisons
                 )->dict: # name → path of everything written
-    "Write results.json, records.csv, report.md and figures (and the other runs and comparisons) to `out`."
+    "Write records.csv, figures, report.md (and the other runs and comparisons) to `out`, each atomically, and results.json last."
     out = Path(out); out.mkdir(parents=True, exist_ok=True)
     paths = {'results': out / 'results.json', 'records': out / 'records.csv', 'report': out / 'report.md'}
-    paths['results'].write_text(json.dumps(res.to_dict(), indent=1))
+    paths['results'].unlink(missing_ok=True)  # a folder with a results.json is a complete save: not while this one is under way
+    for stale in out.glob(f'.*{_TMP}'): stale.unlink(missing_ok=True)  # what a killed save left
     _records_csv(res, paths['records'])
     comparisons = []
     for o in others:
         sub = out / o.name if o.name != res.name else out / (o.name + '-b')
         sub.mkdir(exist_ok=True)
-        (sub / 'results.json').write_text(json.dumps(o.to_dict(), indent=1)); _records_csv(o, sub / 'records.csv')
+        (sub / 'results.json').unlink(missing_ok=True)
+        _records_csv(o, sub / 'records.csv'); _write_text(sub / 'results.json', json.dumps(o.to_dict(), indent=1))
         paths[f'results-{o.name}'] = sub / 'results.json'
         c = compare(res, o, n_boot=n_boot); comparisons.append(c)
-        paths[f'comparison-{o.name}'] = out / f'comparison-{o.name}.json'
-        paths[f'comparison-{o.name}'].write_text(json.dumps(c.to_dict(), indent=1))
+        paths[f'comparison-{o.name}'] = _write_text(out / f'comparison-{o.name}.json', json.dumps(c.to_dict(), indent=1))
     figs = {}
     if figures:
         import matplotlib.pyplot as plt
-        fig = plot_outcomes([res, *others]); fig.savefig(out / 'outcomes.png', dpi=120); plt.close(fig)
-        figs['Outcomes (Fig. 4)'] = paths['outcomes'] = out / 'outcomes.png'
-        fig = show_gallery(res, dataset); fig.savefig(out / 'gallery.png', dpi=100); plt.close(fig)
-        figs[f'First candidates of {res.name} (Fig. 5)'] = paths['gallery'] = out / 'gallery.png'
-    paths['report'].write_text(report_markdown(res, others, comparisons, {t: p.name for t, p in figs.items()}))
+        def save(fig, name, dpi):
+            try: return atomic_write(out / name, lambda tmp: fig.savefig(tmp, dpi=dpi, format='png'))
+            finally: plt.close(fig)
+        figs['Outcomes (Fig. 4)'] = paths['outcomes'] = save(plot_outcomes([res, *others]), 'outcomes.png', 120)
+        figs[f'First candidates of {res.name} (Fig. 5)'] = paths['gallery'] = save(show_gallery(res, dataset), 'gallery.png', 100)
+    _write_text(paths['report'], report_markdown(res, others, comparisons, {t: p.name for t, p in figs.items()}))
+    _write_text(paths['results'], json.dumps(res.to_dict(), indent=1))  # last: its presence says the rest is complete
     return paths
 
 def load_results(path, # results.json, or a folder holding one

@@ -1,5 +1,5 @@
 "Tests of refexp_explain.evaluation: scores, statistics against R, methods, the evaluation run, saving and loading."
-import itertools, json, math
+import itertools, json, math, os
 from pathlib import Path
 import numpy as np, pandas as pd, pytest
 from scipy import stats
@@ -124,6 +124,52 @@ def test_fisher_2x2_and_shapes():
     with pytest.raises(ValueError, match='non-negative integers'): fisher_exact([[1, 2], [3, -1]])
     with pytest.raises(ValueError, match='partial tables'): fisher_exact([[500, 500, 500, 500], [500, 500, 500, 500]], max_tables=10_000)
 
+def _fisher_enumerated(t):
+    "Fisher's p by enumerating every table column by column, the last column determined (the former algorithm; no closed-form tails)."
+    t = np.asarray(t); cols, r1, n = t.sum(0), int(t[0].sum()), int(t.sum())
+    lc = lambda c, x: ev._log_choose(c, x)
+    s, lp = np.zeros(1, np.int64), np.zeros(1)
+    for c in cols[:-1]:
+        x = np.arange(c + 1); s, lp = (s[:, None] + x).ravel(), (lp[:, None] + lc(c, x)).ravel()
+        keep = s <= r1; s, lp = s[keep], lp[keep]
+    keep = r1 - s <= cols[-1]; s, lp = s[keep], lp[keep] + lc(cols[-1], r1 - s[keep])
+    p, p0 = np.exp(lp - lc(n, r1)), np.exp(lc(cols, t[0]).sum() - lc(n, r1))
+    return p[p <= p0 * (1 + 1e-7)].sum()
+
+def test_fisher_exact_on_large_tables():
+    "Tables past the former enumeration's limit: exact where an independent enumeration is still possible, and fast at 5 000 a row."
+    t = [[500, 240, 3, 257], [490, 250, 6, 254]]  # a 9-count column: the paper's rule wants Fisher
+    assert choose_test(t) == 'fisher' and fisher_exact(t).pvalue == pytest.approx(_fisher_enumerated(t), rel=1e-9)
+    t = [[61, 0, 17, 2, 40], [35, 4, 30, 1, 50]]
+    assert fisher_exact(t).pvalue == pytest.approx(_fisher_enumerated(t), rel=1e-9)
+    big = np.array([[2500, 1200, 3, 1297], [2450, 1250, 6, 1294]])  # 5 000 expressions a method: the former code needed > 5e7 partial tables
+    assert choose_test(big) == 'fisher'
+    p = fisher_exact(big).pvalue
+    mc = stats.fisher_exact(big, method=stats.MonteCarloMethod(n_resamples=20000, rng=np.random.default_rng(0))).pvalue
+    assert abs(p - mc) < 4 * math.sqrt(p * (1 - p) / 20000), (p, mc)  # SciPy's Monte Carlo estimate, within 4 standard errors
+    assert fisher_exact([[7000, 3000, 4, 4996], [6000, 3500, 5, 5495]]).pvalue == pytest.approx(1.43675817926e-30, rel=1e-6)
+
+def _synthetic_run(name, outcomes, difficulty):
+    "A Results of `name` with one record per outcome (images of 50 expressions)."
+    recs = [dict(sample=f's{i}', image=f'{difficulty[i]}{i // 50}', difficulty=difficulty[i], outcome=o) for i, o in enumerate(outcomes)]
+    return ev.Results({}, dict(name=name, k=3), {}, {}, {}, recs)
+
+def test_compare_with_5000_expressions_a_difficulty():
+    "The comparison that failed after the whole evaluation: 5 200 expressions a difficulty, a '3rd' column too small for chi-square."
+    rng = np.random.default_rng(1)
+    n = 5200; diff = [d for d in ('easy', 'medium', 'hard') for _ in range(n)]
+    def outs(p): 
+        o = rng.choice(['1st', '2nd', 'none'], size=3 * n, p=p).astype(object)
+        o[rng.choice(3 * n, 4, replace=False)] = '3rd'; return list(o)
+    a, b = _synthetic_run('a', outs([0.5, 0.2, 0.3]), diff), _synthetic_run('b', outs([0.48, 0.21, 0.31]), diff)
+    c = compare(a, b, n_boot=50)
+    for d, tab in c.tables.items():
+        row = c.tests.loc[d]
+        assert row.test == choose_test(tab.values) and row.n == (3 * n if d == 'all' else n)
+        if row.test == 'fisher': assert row.p == row.fisher_p == pytest.approx(fisher_exact(tab.values).pvalue, rel=1e-12)
+        else: assert row.p == row.chi2_p
+    assert (c.tests.loc[['easy', 'medium', 'hard'], 'test'] == 'fisher').all()
+
 def test_chi2_2x2_yates_and_manual():
     t = [[12, 5], [7, 30]]
     assert chi2_independence(t).pvalue == pytest.approx(stats.chi2_contingency(t, correction=True).pvalue)
@@ -244,6 +290,90 @@ def test_save_and_load(ds, tmp_path):
     (tmp_path / 'bad.json').write_text('{"dataset": 1}')
     with pytest.raises(ValueError, match='missing'): load_results(tmp_path / 'bad.json')
     with pytest.raises(FileNotFoundError): load_results(tmp_path / 'none')
+
+@pytest.mark.parametrize('threshold', [math.nan, 1.5, -1.5, math.inf, True, '0.1'])
+def test_threshold_outside_the_range_of_diou_refused(ds, threshold):
+    with pytest.raises(ValueError, match=r'threshold must be a number in \[-1, 1\]'): evaluate(ds, 'centre', threshold=threshold, progress=False)
+
+def test_threshold_ends_of_the_range(ds):
+    assert evaluate(ds, 'centre', images=1, threshold=1, progress=False).summary['all']['n_none'] == evaluate(ds, 'centre', images=1, progress=False).summary['all']['n']
+    assert evaluate(ds, 'centre', images=1, threshold=-1, progress=False).summary['all']['n_none'] == 0
+
+# --- atomic results -----------------------------------------------------------------------------------------------------
+
+def _complete_or_absent(out):
+    "The invariant of a results folder: no temporary file left, and results.json either absent or complete beside its report and records."
+    assert not list(out.rglob('.*.tmp')), list(out.rglob('*'))
+    if (out / 'results.json').exists():
+        load_results(out)  # parses, with every part
+        assert (out / 'report.md').is_file() and (out / 'records.csv').is_file()
+
+def test_failing_figure_leaves_no_results(ds, tmp_path, monkeypatch):
+    "A figure writer that raises: the save fails, and leaves neither a results.json nor a temporary file (an earlier save's results.json included)."
+    a = evaluate(ds, 'centre', images=2, progress=False)
+    out = tmp_path / 'out'
+    save_results(a, out, dataset=ds, figures=False)
+    assert (out / 'results.json').is_file()
+    import matplotlib.figure
+    def broken(self, fname, **kw):
+        with open(fname, 'wb') as f: f.write(b'\x89PNG half a figure')
+        raise OSError('disk full (injected)')
+    monkeypatch.setattr(matplotlib.figure.Figure, 'savefig', broken)
+    with pytest.raises(OSError, match='injected'): save_results(a, out, dataset=ds)
+    assert not (out / 'results.json').exists() and not (out / 'outcomes.png').exists()
+    _complete_or_absent(out)
+
+_SAVE_CHILD = """
+import os, signal, sys, resource
+from refexp_explain import evaluation as ev
+from refexp_explain.data import load_dataset
+ds = load_dataset(sys.argv[1]); res = ev.evaluate(ds, 'random', progress=False)
+if sys.argv[3] == 'fsize':  # files may grow to this many bytes, no more (a full disk, as the kernel does it: EFBIG)
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN); lim = int(sys.argv[4]); resource.setrlimit(resource.RLIMIT_FSIZE, (lim, lim))
+else:  # SIGKILL in the middle of writing one output (argv[4], or the temporary file for it): part of it written
+    import builtins, io
+    target, real_open = os.path.abspath(os.path.join(sys.argv[2], sys.argv[4])), io.open
+    def dying_open(file, mode='r', *a, **kw):
+        f = real_open(file, mode, *a, **kw)
+        if isinstance(file, (str, os.PathLike)) and ('w' in mode or 'x' in mode):
+            d, b = os.path.split(os.path.abspath(os.fspath(file)))
+            if os.path.join(d, b) == target or (d == os.path.dirname(target) and b.startswith('.' + os.path.basename(target) + '.')):
+                f.write(b'{"dataset": ' if 'b' in mode else '{"dataset": '); f.flush(); os.kill(os.getpid(), signal.SIGKILL)
+        return f
+    builtins.open = io.open = dying_open
+ev.save_results(res, sys.argv[2], others=[ev.evaluate(ds, 'centre', progress=False)], dataset=ds, figures=False, n_boot=50)
+"""
+
+def _save_child(tmp_path, *args):
+    import subprocess, sys
+    from conftest import ROOT
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, '-c', _SAVE_CHILD, str(DATA), str(tmp_path / 'out'), *args], capture_output=True, text=True, env=env, timeout=300)
+
+@pytest.mark.parametrize('name', ['records.csv', 'report.md', 'results.json'])
+def test_kill_during_save(ds, tmp_path, name):
+    "SIGKILL while one output is half written: no results.json (each of these is written before it is complete), no truncated output; the next save cleans up."
+    p = _save_child(tmp_path, 'kill', name)
+    assert p.returncode == -9, p.stderr
+    out = tmp_path / 'out'
+    assert not (out / 'results.json').exists() and not (out / name).exists(), sorted(f.name for f in out.iterdir())
+    assert list(out.glob(f'.{name}.*.tmp'))  # the half-written file is the temporary one
+    save_results(evaluate(ds, 'centre', images=1, progress=False), out, figures=False)
+    _complete_or_absent(out); assert (out / 'results.json').is_file()
+
+def test_disk_full_during_results_json(tmp_path):
+    "A write that fails part way (files limited below results.json's size): no truncated results.json, no temporary file."
+    full = tmp_path / 'full'
+    p = _save_child(full, 'fsize', str(2 ** 40))
+    assert p.returncode == 0, p.stderr
+    sizes = {str(f.relative_to(full / 'out')): f.stat().st_size for f in (full / 'out').rglob('*') if f.is_file()}
+    small = max(v for k, v in sizes.items() if not k.endswith('results.json'))
+    assert min(sizes['results.json'], sizes['centre/results.json']) > 1.2 * small, sizes
+    p = _save_child(tmp_path, 'fsize', str((min(sizes['results.json'], sizes['centre/results.json']) + small) // 2))
+    assert p.returncode != 0 and 'File too large' in p.stderr, p.stderr
+    out = tmp_path / 'out'
+    assert (out / 'records.csv').is_file() and not list(out.rglob('results.json'))  # the first results.json failed part way
+    _complete_or_absent(out); _complete_or_absent(out / 'centre')
 
 def test_compare(ds):
     a = evaluate(ds, 'random', progress=False); b = evaluate(ds, 'centre', progress=False)
