@@ -9,6 +9,7 @@ one expression at a time (batch_size=1), and reports seconds per expression and 
 
     python benchmarks/hf_bench.py                       # CPU (or CUDA with --device cuda), 10 expressions
     python benchmarks/hf_bench.py --kind hf-itm --expressions 10 --repeats 3
+    python benchmarks/hf_bench.py --layer vision_model.encoder.layers.-1.layer_norm1   # Grad-CAM at the ViT instead
 """
 import argparse, gc, os, resource, statistics, tempfile, time
 from pathlib import Path
@@ -52,6 +53,7 @@ def main():
     ap.add_argument('--expressions', type=int, default=10, help='expressions of the one photo (default 10)')
     ap.add_argument('--repeats', type=int, default=2)
     ap.add_argument('--device', default='cpu')
+    ap.add_argument('--layer', default=None, help='the explained layer (default: the family default)')
     ap.add_argument('--threads', type=int, default=0, help='torch threads (0: unchanged)')
     a = ap.parse_args()
     if a.threads: torch.set_num_threads(a.threads)
@@ -64,7 +66,7 @@ def main():
         folder = blip_base(a.kind, Path(d))
         build = time.perf_counter() - t0
         t0 = time.perf_counter()
-        s = HF_SCORERS[a.kind](str(folder), device=a.device, batch_size=max(1, a.expressions))
+        s = HF_SCORERS[a.kind](str(folder), layer=a.layer, device=a.device, batch_size=max(1, a.expressions))
         load = time.perf_counter() - t0
         n = sum(p.numel() for p in s.model.parameters())
         print(f"{a.kind}: BLIP-base-sized random model, {n / 1e6:.0f} M parameters, explained layer {s.layer}, grid {s.grid}; "
