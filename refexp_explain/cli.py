@@ -4,7 +4,7 @@
 
 # %% ../nbs/09_cli.ipynb #06fb8895
 from __future__ import annotations
-import argparse, json, os, sys, time
+import argparse, json, os, signal, sys, tempfile, time, warnings
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +15,9 @@ from .regions import Params
 from . import evaluation as ev
 
 # %% auto #0
-__all__ = ['PROG', 'SCORERS', 'load_plugins', 'method_name', 'parse_sets', 'params_from', 'scorer_from', 'cmd_evaluate', 'locate',
-           'cmd_locate', 'build_parser', 'main']
+__all__ = ['PROG', 'SCORERS', 'FIGURE_SUFFIXES', 'load_plugins', 'method_name', 'parse_sets', 'params_from', 'scorer_from',
+           'results_folder', 'figure_path', 'cmd_evaluate', 'locate', 'cmd_locate', 'build_parser', 'Terminated',
+           'main']
 
 # %% ../nbs/09_cli.ipynb #d8c805ad
 PROG = 'refexp-explain'
@@ -84,6 +85,32 @@ def scorer_from(name:str|None, # a name of `SCORERS` (None or 'concept': the def
         return hf_scorer(name, device=device, layer=layer)
     raise ValueError(f"--scorer {name!r}: unknown scorer (known: {', '.join(SCORERS)})")
 
+# %% ../nbs/09_cli.ipynb #6d4219db
+FIGURE_SUFFIXES = ('.png', '.pdf', '.svg', '.jpg', '.jpeg')  # what `locate --out` writes (matplotlib's format from the suffix)
+
+def _writable(folder:Path, what:str):
+    "Create `folder` if need be and check that a file can be written in it; an error naming `what` otherwise."
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix='.refexp-write-test-'): pass
+    except OSError as e: raise OSError(f"{what}: cannot write in {str(folder)!r} ({e.strerror or e})") from None
+
+def results_folder(out:str)->Path:
+    "`evaluate --out`, checked before the run: a folder (created) that takes files."
+    p = Path(out)
+    if p.exists() and not p.is_dir(): raise ValueError(f"--out {out!r}: exists and is not a folder")
+    _writable(p, f"--out {out!r}")
+    return p
+
+def figure_path(out:str)->Path|None:
+    "`locate --out`, checked before the work: None for '', else a file name with an image suffix in a folder that takes files."
+    if not out: return None
+    p = Path(out)
+    if p.is_dir(): raise ValueError(f"--out {out!r} is a folder: give the figure's file name, e.g. {str(p / 'locate.png')!r}")
+    if p.suffix.lower() not in FIGURE_SUFFIXES: raise ValueError(f"--out {out!r}: the figure's name must end in {', '.join(FIGURE_SUFFIXES)}")
+    _writable(p.parent, f"--out {out!r}")
+    return p
+
 # %% ../nbs/09_cli.ipynb #ea339858
 def cmd_evaluate(args)->int:
     "Run the evaluation (and comparisons), write the results folder, print the summary."
@@ -91,6 +118,7 @@ def cmd_evaluate(args)->int:
     try: ev.check_threshold(args.threshold)
     except ValueError as e: raise ValueError(f"--threshold: {e}") from None
     params = params_from(args.set)
+    out = results_folder(args.out)
     path = Path(args.dataset) if args.dataset else bundled_dataset_path()
     ds = load_dataset(path, image_root=args.image_root)
     if args.images is not None and args.images < 1: raise ValueError(f"--images must be at least 1, got {args.images}")
@@ -99,7 +127,7 @@ def cmd_evaluate(args)->int:
     if args.no_cache: opts['cache'] = False
     t0 = time.perf_counter()
     runs = [ev.evaluate(ds, name, params, **opts) for name in [args.method, *(args.compare or [])]]
-    paths = ev.save_results(runs[0], args.out, others=runs[1:], dataset=ds, figures=not args.no_figures)
+    paths = ev.save_results(runs[0], out, others=runs[1:], dataset=ds, figures=not args.no_figures)
     for r in runs:
         print(f"{r.name} on {ds.name} ({r.dataset['expressions']} expressions, {r.method['wall_seconds']:.1f} s):")
         print(ev.summary_table(r).to_string(float_format=lambda v: f"{v:.3f}"), end='\n\n')
@@ -135,7 +163,7 @@ def cmd_locate(args)->int:
     if text_problem(args.expression): raise ValueError(f"the expression {text_problem(args.expression)}")
     if not Path(args.image).is_file(): raise FileNotFoundError(f"{args.image}: no such image file")
     if args.top < 1: raise ValueError(f"--top must be at least 1, got {args.top}")
-    params = params_from(args.set)
+    params, fig_path = params_from(args.set), figure_path(args.out)
     img, st = locate(args.image, args.expression, params, cache=False if args.no_cache else None,
                      scorer=scorer_from(args.scorer, args.device, args.layer))
     cands = st.candidates[:args.top]
@@ -143,15 +171,15 @@ def cmd_locate(args)->int:
                candidates=[dict(rank=i + 1, box=[round(float(v), 2) for v in c.box], activation=round(float(c.activation), 6),
                                 area=int(c.area)) for i, c in enumerate(cands)])
     print(json.dumps(out, indent=1))
-    if args.out:
+    if fig_path is not None:
         import matplotlib.pyplot as plt
         from refexp_explain.clusters import show_stages
         axs = show_stages(st, image=img, top=args.top)
         fig = axs[0].figure
         fig.suptitle(f'"{args.expression.strip()}"', fontsize=9); fig.tight_layout()
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(args.out, dpi=110); plt.close(fig)
-        print(f"wrote {args.out}", file=sys.stderr)
+        fmt = fig_path.suffix.lower().lstrip('.')
+        ev.atomic_write(fig_path, lambda tmp: fig.savefig(tmp, dpi=110, format='jpeg' if fmt == 'jpg' else fmt)); plt.close(fig)
+        print(f"wrote {fig_path}", file=sys.stderr)
     return 0
 
 # %% ../nbs/09_cli.ipynb #b919e266
@@ -201,15 +229,40 @@ def build_parser()->argparse.ArgumentParser:
     l.set_defaults(func=cmd_locate)
     return p
 
+class Terminated(KeyboardInterrupt):
+    "SIGTERM (what `timeout` and `kill` send), raised in the main thread as SIGINT raises KeyboardInterrupt."
+
+def _raise_terminated(signum, frame): raise Terminated()
+
+def _stop_workers():
+    "Kill joblib's reusable worker processes now (after an interrupted run they would idle, holding their memory, for minutes)."
+    from joblib.externals.loky import reusable_executor
+    ex = reusable_executor._executor
+    if ex is not None: ex.shutdown(wait=False, kill_workers=True)
+
+def _run(args)->int:
+    "Run the command with SIGTERM turned into `Terminated` and matplotlib's missing-glyph warnings (emoji in a title) silenced."
+    import threading
+    old = signal.signal(signal.SIGTERM, _raise_terminated) if threading.current_thread() is threading.main_thread() else None
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings('ignore', message=r'Glyph \d+ .*missing from')  # (the figure shows a box for the character)
+            warnings.filterwarnings('ignore', message=r'\d+ tasks have been successfully executed')  # (joblib, when a run is interrupted)
+            return args.func(args)
+    finally:
+        if old is not None: signal.signal(signal.SIGTERM, old)
+
 def main(argv:list|None=None, # the arguments (default sys.argv[1:])
         )->int: # exit status
     "Entry point of the `refexp-explain` command."
     try: args = build_parser().parse_args(argv)
     except SystemExit as e: return e.code if isinstance(e.code, int) else 2
     load_plugins()
-    try: return args.func(args)
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted", file=sys.stderr); return 130
+    try: return _run(args)
+    except KeyboardInterrupt as e:
+        _stop_workers()
+        print(f"{PROG}: interrupted" + (' (SIGTERM)' if isinstance(e, Terminated) else ''), file=sys.stderr)
+        return 143 if isinstance(e, Terminated) else 130
     except (DatasetError, ImageError, ValueError, FileNotFoundError, OSError, ImportError) as e:
         print(f"{PROG}: error: {_one_line(e)}", file=sys.stderr); return 1
     except Exception as e:
