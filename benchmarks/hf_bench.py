@@ -11,7 +11,7 @@ one expression at a time (batch_size=1), and reports seconds per expression and 
     python benchmarks/hf_bench.py --kind hf-itm --expressions 10 --repeats 3
     python benchmarks/hf_bench.py --layer vision_model.encoder.layers.-1.layer_norm1   # Grad-CAM at the ViT instead
 """
-import argparse, gc, os, resource, statistics, tempfile, time
+import argparse, os, resource, statistics, tempfile, time
 from pathlib import Path
 
 import numpy as np
@@ -39,13 +39,14 @@ def blip_base(kind:str, folder:Path)->Path:
 
 def peak_rss_mb()->float: return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
-def timed(fn, repeats:int)->float:
-    "Median wall seconds of `repeats` calls (after one warm-up call)."
-    fn()
-    ts = []
+def alternating(fns:dict, repeats:int)->dict:
+    "Median wall seconds of each function over `repeats` rounds, the functions alternating within a round (after one warm-up call each), so that a machine's drift in load falls on all of them alike."
+    for f in fns.values(): f()
+    ts = {k: [] for k in fns}
     for _ in range(repeats):
-        t0 = time.perf_counter(); fn(); ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+        for k, f in fns.items():
+            t0 = time.perf_counter(); f(); ts[k].append(time.perf_counter() - t0)
+    return {k: statistics.median(v) for k, v in ts.items()}
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
@@ -71,21 +72,22 @@ def main():
         n = sum(p.numel() for p in s.model.parameters())
         print(f"{a.kind}: BLIP-base-sized random model, {n / 1e6:.0f} M parameters, explained layer {s.layer}, grid {s.grid}; "
               f"device {s.device}, {torch.get_num_threads()} torch threads; built and saved in {build:.1f} s, loaded (digest included) in {load:.1f} s")
-        print(f"photo {img.shape[1]}×{img.shape[0]}, {len(phrases)} expressions, median of {a.repeats} runs after a warm-up")
+        print(f"photo {img.shape[1]}×{img.shape[0]}, {len(phrases)} expressions, median of {a.repeats} rounds (batched and one at a time alternating) after a warm-up")
         if s.device.type == 'cuda': torch.cuda.reset_peak_memory_stats()
         rss0 = peak_rss_mb()
-        batched = timed(lambda: s.cams(img, phrases), a.repeats)
+        def run(batch):
+            s.batch_size = batch
+            return s.cams(img, phrases)
+        t = alternating({'batched': lambda: run(len(phrases)), 'single': lambda: run(1)}, a.repeats)
+        batched, single = t['batched'], t['single']
         rss_b = peak_rss_mb()
         gpu_b = torch.cuda.max_memory_allocated() / 2**20 if s.device.type == 'cuda' else None
-        s.batch_size = 1
-        single = timed(lambda: s.cams(img, phrases), a.repeats)
-        gc.collect()
         k = len(phrases)
         print(f"{'':<28}{'s / expression':>16}{'s / photo':>12}")
         print(f"{'batched (one pass)':<28}{batched / k:>16.3f}{batched:>12.2f}")
         print(f"{'one at a time':<28}{single / k:>16.3f}{single:>12.2f}")
         print(f"batched is {single / batched:.1f}× cheaper per expression (goal ≥ 3× at 10 expressions)")
-        print(f"peak RSS of this process: {rss0:.0f} MB after loading, {rss_b:.0f} MB after the batched runs"
-              + (f"; peak CUDA memory of the batched runs {gpu_b:.0f} MB" if gpu_b is not None else ''))
+        print(f"peak RSS of this process: {rss0:.0f} MB after loading, {rss_b:.0f} MB after the runs"
+              + (f"; peak CUDA memory {gpu_b:.0f} MB" if gpu_b is not None else ''))
 
 if __name__ == '__main__': main()
