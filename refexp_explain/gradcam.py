@@ -4,7 +4,8 @@
 
 # %% ../nbs/01_gradcam.ipynb #25a1b49b
 from __future__ import annotations
-import hashlib, json, os, re, threading, unicodedata
+import hashlib, json, os, re, threading, unicodedata, warnings, zipfile
+from collections import OrderedDict
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -22,11 +23,12 @@ from .data import load_image
 # %% auto #0
 __all__ = ['COLORMAPS', 'ASSETS', 'COLOURS', 'LOCATIONS', 'EMPHASIS', 'PLACE_WORDS', 'STOP', 'RELATIONS', 'ATTRIBUTE_MARKERS',
            'ING_NOT_VERBS', 'ED_NOT_VERBS', 'COMPOUND_ED', 'READER_VERSION', 'LIGHT_NOUNS', 'DETERMINERS', 'BACKBONES',
-           'MAX_SEGMENT_SIDE', 'gradcam_jet', 'opencv_jet', 'mpl_jet', 'colormap', 'threshold_intervals',
-           'gradcam_cells', 'upsample_cam', 'resolve_device', 'torch_threads', 'grad_cam', 'Scorer', 'imagenet_classes',
-           'concept_groups', 'words', 'Parsed', 'parse', 'colour_membership', 'cell_mask', 'location_mask', 'mask_term',
-           'preprocess', 'Design', 'ConceptScorer', 'default_scorer', 'image_segments', 'segment_means', 'refine_cam',
-           'image_digest', 'HeatmapCache', 'heatmap_cells', 'heatmaps', 'heatmap']
+           'PHOTO_MEMO', 'MAX_SEGMENT_SIDE', 'CACHE_FORMAT', 'gradcam_jet', 'opencv_jet', 'mpl_jet', 'colormap',
+           'threshold_intervals', 'gradcam_cells', 'upsample_cam', 'resolve_device', 'torch_threads', 'grad_cam',
+           'Scorer', 'imagenet_classes', 'concept_groups', 'words', 'Parsed', 'parse', 'colour_membership', 'cell_mask',
+           'location_mask', 'mask_term', 'preprocess', 'Design', 'ConceptScorer', 'default_scorer', 'felzenszwalb',
+           'image_segments', 'segment_means', 'refine_cam', 'image_digest', 'CacheWriteWarning', 'check_entry',
+           'HeatmapCache', 'stored_shape', 'heatmap_cells', 'heatmaps', 'heatmap']
 
 # %% ../nbs/01_gradcam.ipynb #9de6282a
 @njit(cache=True, nogil=True)
@@ -110,11 +112,16 @@ def gradcam_cells(A:torch.Tensor, # B×C×h×w feature maps of the explained lay
 def upsample_cam(cells:torch.Tensor|np.ndarray, # h×w (or B×h×w) CAM at the layer's resolution
                  size:tuple, # (H, W) of the image
                 )->np.ndarray: # H×W (or B×H×W) float32 in [0, 1]
-    "Bilinear upsampling to the image size, then min–max to [0, 1]; a map with no contrast becomes all zeros."
+    "Bilinear upsampling to the image size, then min–max to [0, 1]; a map with no contrast becomes all zeros, a non-finite value is an error."
     c = cells.detach().float().cpu().numpy() if isinstance(cells, torch.Tensor) else np.asarray(cells, np.float32)
     single = c.ndim == 2
     c = c[None] if single else c
     if c.ndim != 3 or 0 in c.shape: raise ValueError(f"cells: expected an h×w or B×h×w map, got shape {c.shape}")
+    bad = ~np.isfinite(c)
+    if bad.any():
+        b, i, j = (int(v) for v in np.argwhere(bad)[0])
+        raise ValueError(f"cells: a CAM must be finite, this {'map' if single else f'batch of {len(c)} maps'} has {int(bad.sum())} non-finite values "
+                         f"(the first, {c[b, i, j]}, {'' if single else f'in map {b} '}at row {i}, column {j})")
     H, W = (int(v) for v in size)
     if H < 1 or W < 1: raise ValueError(f"size: expected a positive (H, W), got {tuple(size)}")
     out = _upsample01(np.ascontiguousarray(c, np.float32), H, W)
@@ -139,7 +146,7 @@ def _linear_taps(n_in, n_out):
 
 @njit(cache=True, nogil=True, fastmath={'contract'})
 def _upsample01(cells, H, W): # B×h×w float32 → B×H×W float32 in [0, 1]
-    "Bilinear upsampling (PyTorch's `interpolate(mode='bilinear', align_corners=False)`: rows of columns, fused multiply-adds), then each map min–max scaled to [0, 1]: (v − min) / (max − min); all zeros where max − min ≤ 1e-5 · max(|max|, 1e-30) or a value is NaN (see the decisions above)."
+    "Bilinear upsampling (PyTorch's `interpolate(mode='bilinear', align_corners=False)`: rows of columns, fused multiply-adds), then each map min–max scaled to [0, 1]: (v − min) / (max − min); all zeros where max − min ≤ 1e-5 · max(|max|, 1e-30) (see the decisions above; `upsample_cam` has refused non-finite cells)."
     B, h, w = cells.shape
     y0, y1, wy0, wy1 = _linear_taps(h, H)
     x0, x1, wx0, wx1 = _linear_taps(w, W)
@@ -149,7 +156,7 @@ def _upsample01(cells, H, W): # B×h×w float32 → B×H×W float32 in [0, 1]
     for b in range(B):
         for r in range(h):
             for j in range(W): rows[r, j] = cells[b, r, x0[j]] * wx0[j] + cells[b, r, x1[j]] * wx1[j]
-        lo, hi, nan = np.float32(np.inf), np.float32(-np.inf), False
+        lo, hi = np.float32(np.inf), np.float32(-np.inf)
         for i in range(H):
             ra, rb, va, vb = y0[i], y1[i], wy0[i], wy1[i]
             for j in range(W):
@@ -157,9 +164,8 @@ def _upsample01(cells, H, W): # B×h×w float32 → B×H×W float32 in [0, 1]
                 out[b, i, j] = v
                 if v < lo: lo = v
                 if v > hi: hi = v
-                if v != v: nan = True
         r = hi - lo
-        if nan or not r > tiny * max(abs(hi), floor):  # no contrast, or a NaN: all zeros
+        if not r > tiny * max(abs(hi), floor):  # no contrast: all zeros
             out[b] = 0.0; continue
         for i in range(H):
             for j in range(W): out[b, i, j] = (out[b, i, j] - lo) / r
@@ -506,6 +512,15 @@ def _cache_root(root=None)->Path:
     "The cache folder: `root`, else $REFEXP_CACHE, else ~/.cache/refexp-explain."
     return Path(root or os.environ.get('REFEXP_CACHE') or Path.home() / '.cache' / 'refexp-explain').expanduser()
 
+PHOTO_MEMO = 4  # photos whose features and segments a scorer keeps in memory, least recently used dropped (≈ 4 MB each at 1024×683)
+_PHOTO_LOCK = threading.Lock()  # guards every scorer's photo memo (a lock does not pickle, so it is not the scorer's)
+
+@lru_cache(None)
+def _segment_pool():
+    "One background thread that segments a photo while the model computes its features (the segmentation is compiled without the GIL)."
+    from concurrent.futures import ThreadPoolExecutor
+    return ThreadPoolExecutor(1, thread_name_prefix='refexp-segments')
+
 class ConceptScorer:
     "The offline default scorer: EfficientNet-Lite0's ImageNet classes, chosen by MiniLM similarity to the expression."
     name = 'concept-efficientnet-lite0'  # (another backbone: 'concept-efficientnet-<backbone>')
@@ -524,10 +539,42 @@ class ConceptScorer:
         self._cache_root = cache_root
         self._model = self._encoder = self._vocab = None
         self._text_memo = {}
+        self._photos = OrderedDict()  # image digest → {'A': its features, 'labels': its segments (or their Future)}, at most PHOTO_MEMO
 
     def __getstate__(self):
         "Pickled without the models and memos it loads lazily, so it goes to worker processes (`cache_heatmaps(…, n_jobs=2)`) cheaply."
-        return {k: (None if k in ('_model', '_encoder', '_vocab') else {} if k == '_text_memo' else v) for k, v in self.__dict__.items()}
+        return {k: (None if k in ('_model', '_encoder', '_vocab') else {} if k == '_text_memo' else OrderedDict() if k == '_photos' else v)
+                for k, v in self.__dict__.items()}
+
+    def _pooled(self)->bool: return bool(self.design.segments) and self.design.segment_mix != 0
+
+    def stored_shape(self, size:tuple, # (H, W) of an image
+                    )->tuple: # the h×w of this scorer's stored maps of it
+        "1/`stored_step` of the image (rounded up) when the maps are pooled over segments (4.5), else the layer's grid (the input side / 32, rounded up)."
+        if self._pooled(): return (-(-int(size[0]) // self.design.stored_step), -(-int(size[1]) // self.design.stored_step))
+        g = -(-self.input_size // 32)
+        return (g, g)
+
+    def _photo(self, img:np.ndarray)->dict:
+        "The memo of one photo (by its digest), made empty if new; the PHOTO_MEMO photos used last are kept."
+        d = image_digest(img)
+        with _PHOTO_LOCK:
+            m = self._photos.get(d)
+            if m is None:
+                m = self._photos[d] = {}
+                while len(self._photos) > PHOTO_MEMO: self._photos.popitem(last=False)
+            else: self._photos.move_to_end(d)
+        return m
+
+    def segments(self, image:np.ndarray, # H×W×3 uint8 RGB
+                )->np.ndarray: # H×W int32 labels (`image_segments` with the design's constants)
+        "The photo's segments, from its memo (started in the background by `features`) or computed now."
+        img, d = load_image(image), self.design
+        m = self._photo(img)
+        lab = m.get('labels')
+        if lab is None: lab = m['labels'] = image_segments(img, d.segments, d.segment_sigma, d.segment_min)
+        elif not isinstance(lab, np.ndarray): lab = m['labels'] = lab.result()
+        return lab
 
     def __repr__(self): return f"ConceptScorer(input_size={self.input_size}, design={self.design}" + (f", backbone={self.backbone!r})" if self.backbone != 'lite0' else ")")
 
@@ -598,9 +645,21 @@ class ConceptScorer:
         return [self._text_memo[e] for e in expressions]
 
     def features(self, images:list)->torch.Tensor:
-        "The explained layer for each image: EfficientNet-Lite0's last conv block output, B×1280×(s/32)×(s/32)."
-        x = torch.cat([preprocess(load_image(im), self.input_size) for im in images]).to(self.device)
-        with torch.no_grad(): return self.model.extract_features(x)
+        "The explained layer for each image: EfficientNet-Lite0's last conv block output, B×1280×(s/32)×(s/32); kept per photo (`PHOTO_MEMO`), whose segmentation starts beside it."
+        imgs = [load_image(im) for im in images]
+        memos = [self._photo(im) for im in imgs]
+        started = False
+        if self._pooled():
+            d = self.design
+            for im, m in zip(imgs, memos):
+                if 'labels' not in m: m['labels'] = _segment_pool().submit(image_segments, im, d.segments, d.segment_sigma, d.segment_min); started = True
+        todo = [i for i, m in enumerate(memos) if 'A' not in m]
+        if todo:
+            x = torch.cat([preprocess(imgs[i], self.input_size) for i in todo]).to(self.device)
+            beside = started and self.device.type == 'cpu' and torch.get_num_threads() > 1  # one core is segmenting: leave it to that
+            with torch.no_grad(), torch_threads(torch.get_num_threads() - 1 if beside else None): A = self.model.extract_features(x)
+            for j, i in enumerate(todo): memos[i]['A'] = A[j:j + 1]
+        return torch.cat([m['A'] for m in memos])
 
     def log_probs(self, A:torch.Tensor)->torch.Tensor:
         "The classifier's own head on the explained layer: log-softmax of fc(global average of A), B×1000."
@@ -635,8 +694,8 @@ class ConceptScorer:
               )->np.ndarray: # B×h′×w′ maps: pooled over the image's segments (4.5), or `cells` unchanged with `segments=0`
         "The stored form of the maps: the CAMs snapped to the image's segments, at 1/`stored_step` of its size."
         d = self.design
-        if not d.segments or d.segment_mix == 0: return cells
-        labels = image_segments(image, d.segments, d.segment_sigma, d.segment_min)
+        if not self._pooled(): return cells
+        labels = self.segments(image)
         return np.stack([refine_cam(c, labels, d.segment_mix, d.stored_step) for c in cells])
 
     def score(self, A:torch.Tensor, # B×C×h×w explained layer (from `features`), item i for `expressions[i]`
@@ -689,13 +748,90 @@ def default_scorer()->ConceptScorer:
 # %% ../nbs/01_gradcam.ipynb #5598b2db
 MAX_SEGMENT_SIDE = 1024  # longer image sides are segmented at this size (labels resized back), bounding the cost
 
+@njit(cache=True, nogil=True)
+def _fh_edge_costs(im): # H×W×C float64 smoothed image
+    "The 8-connected grid's edge weights (colour distances), in the order right, down, down-right, up-right edges (each in raster order)."
+    H, W, C = im.shape
+    nr, nd, nx = H * (W - 1), (H - 1) * W, (H - 1) * (W - 1)
+    out = np.empty(nr + nd + 2 * nx, np.float64)
+    k = 0
+    for kind in range(4):
+        di, dj0, dj1 = (0, 0, 1) if kind == 0 else (1, 0, 0) if kind == 1 else (1, 0, 1) if kind == 2 else (1, 1, 0)
+        for i in range(H - di):
+            for j in range(W - (1 if kind != 1 else 0)):
+                s = 0.0
+                for c in range(C):
+                    d = im[i + di, j + dj1, c] - im[i, j + dj0, c]
+                    s += d * d
+                out[k] = np.sqrt(s); k += 1
+    return out
+
+@njit(inline='always')
+def _fh_ends(e, H, W): # edge index (in `_fh_edge_costs`' order) → its two pixels (flat indices)
+    nr, nd, nx = H * (W - 1), (H - 1) * W, (H - 1) * (W - 1)
+    if e < nr: i, j = e // (W - 1), e % (W - 1); return i * W + j, i * W + j + 1
+    e -= nr
+    if e < nd: return e, e + W
+    e -= nd
+    if e < nx: i, j = e // (W - 1), e % (W - 1); return i * W + j, (i + 1) * W + j + 1
+    e -= nx
+    i, j = e // (W - 1), e % (W - 1); return i * W + j + 1, (i + 1) * W + j
+
+@njit(inline='always')
+def _fh_root(parent, x):
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]; x = parent[x]  # path halving
+    return x
+
+@njit(cache=True, nogil=True)
+def _fh_merge(order, costs, H, W, k, min_size): # edges by increasing weight → H×W int32 labels, numbered in raster order of first appearance
+    "Felzenszwalb–Huttenlocher's greedy merging over the sorted edges (union–find), then the merging of segments under `min_size`."
+    n = H * W
+    parent, size, inner = np.arange(n), np.ones(n, np.int64), np.zeros(n)
+    for t in range(order.size):
+        e = order[t]
+        a, b = _fh_ends(e, H, W)
+        ra, rb = _fh_root(parent, a), _fh_root(parent, b)
+        if ra == rb: continue
+        c = costs[e]
+        # Int(C) + k/|C|, rounded to float32 as scikit-image does (so the labels are scikit-image's bit for bit)
+        if c < min(np.float32(inner[ra] + k / size[ra]), np.float32(inner[rb] + k / size[rb])):
+            if size[ra] < size[rb]: ra, rb = rb, ra
+            parent[rb] = ra; size[ra] += size[rb]; inner[ra] = c
+    for t in range(order.size):
+        a, b = _fh_ends(order[t], H, W)
+        ra, rb = _fh_root(parent, a), _fh_root(parent, b)
+        if ra != rb and (size[ra] < min_size or size[rb] < min_size):
+            if size[ra] < size[rb]: ra, rb = rb, ra
+            parent[rb] = ra; size[ra] += size[rb]
+    lab, first = np.empty(n, np.int32), np.full(n, -1, np.int32)
+    m = 0
+    for p in range(n):
+        r = _fh_root(parent, p)
+        if first[r] < 0: first[r] = m; m += 1
+        lab[p] = first[r]
+    return lab.reshape(H, W)
+
+def felzenszwalb(image:np.ndarray, # H×W×C (or H×W) image; uint8 is scaled to [0, 1]
+                 scale:float=1., # k: larger → larger segments
+                 sigma:float=0.8, # Gaussian pre-smoothing (pixels)
+                 min_size:int=20, # smallest segment (pixels)
+                )->np.ndarray: # H×W int32 labels 0 … n − 1
+    "Felzenszwalb & Huttenlocher's graph-based segmentation: scikit-image's `felzenszwalb`, label for label, compiled (2–3× faster)."
+    from scipy import ndimage as ndi
+    from skimage.util import img_as_float64
+    im = np.atleast_3d(np.asarray(image))
+    if im.ndim != 3 or 0 in im.shape: raise ValueError(f"felzenszwalb: expected an H×W or H×W×C image, got shape {np.shape(image)}")
+    im = np.ascontiguousarray(ndi.gaussian_filter(img_as_float64(im), sigma=[sigma, sigma, 0]))
+    costs = _fh_edge_costs(im)
+    return _fh_merge(np.argsort(costs), costs, im.shape[0], im.shape[1], float(scale) / 255., int(min_size))
+
 def image_segments(image:np.ndarray, # H×W×3 uint8 RGB (or H×W grayscale)
                    scale:float=300., # Felzenszwalb–Huttenlocher's k: larger → larger segments
                    sigma:float=0.8, # Gaussian pre-smoothing (pixels)
                    min_size:int=50, # smallest segment (pixels of the full-size image)
                   )->np.ndarray: # H×W int32 segment labels 0 … n − 1
-    "Graph-based segmentation of the photo (Felzenszwalb & Huttenlocher 2004, scikit-image's implementation)."
-    from skimage.segmentation import felzenszwalb
+    "Graph-based segmentation of the photo (Felzenszwalb & Huttenlocher 2004; `felzenszwalb`, scikit-image's labels)."
     img = load_image(image)
     H, W = img.shape[:2]
     f = min(1.0, MAX_SEGMENT_SIDE / max(H, W))
@@ -735,12 +871,40 @@ def image_digest(image:np.ndarray)->str:
     a = np.ascontiguousarray(image)
     return hashlib.sha256(repr((a.shape, str(a.dtype))).encode() + a.tobytes()).hexdigest()
 
+CACHE_FORMAT = 2  # of a heatmap-cache entry: 1 = a bare `<key>.npy` (no longer read), 2 = `<key>.npz` holding the map, its key and a checksum
+
+class CacheWriteWarning(UserWarning):
+    "A heatmap cache could not be written: the run goes on, computing the maps without storing them."
+
+def _entry_checksum(key:str, cells:np.ndarray)->str:
+    "SHA-256 binding an entry's key to its map's shape, dtype and bytes."
+    return hashlib.sha256(repr((key, cells.shape, str(cells.dtype))).encode() + np.ascontiguousarray(cells).tobytes()).hexdigest()
+
+def check_entry(cells, # the map read from an entry
+                stored_key:str, # the key stored inside the entry
+                checksum:str, # the checksum stored inside the entry
+                key:str, # the key it was read for
+                shape:tuple|None=None, # the stored shape expected for this image and scorer (None: any h×w)
+               )->str|None: # what is wrong with it, or None
+    "Why a cache entry must not be used: another key's entry, a checksum that does not match, a wrong dtype or shape, or non-finite values."
+    if stored_key != key: return f"it holds the entry of key {stored_key[:12]}…"
+    if not isinstance(cells, np.ndarray) or cells.dtype != np.float32 or cells.ndim != 2 or 0 in cells.shape:
+        return f"expected a non-empty h×w float32 map, got {getattr(cells, 'dtype', type(cells).__name__)} of shape {getattr(cells, 'shape', None)}"
+    if checksum != _entry_checksum(key, cells): return "its checksum does not match its map"
+    if shape is not None and cells.shape != tuple(shape): return f"shape {cells.shape}, expected {tuple(shape)} for this image and scorer"
+    if not np.isfinite(cells).all(): return f"{int((~np.isfinite(cells)).sum())} non-finite values"
+    return None
+
 class HeatmapCache:
-    "Grad-CAM maps in their stored form (`heatmap_cells`) on disk, keyed by image content, expression, scorer name/version and input size."
+    "Grad-CAM maps in their stored form (`heatmap_cells`) on disk, keyed by image content, expression, scorer name/version and input size; every entry checked when read."
     def __init__(self, root=None, # folder; None: $REFEXP_CACHE, else ~/.cache/refexp-explain
+                 warn:bool=True, # warn (once) when the cache cannot be written; False: only note it in `write_error`
                 ):
         self.root = _cache_root(root)
-        self.hits = self.misses = 0
+        self.hits = self.misses = self.rejected = 0  # rejected: entries read and found wrong (counted in misses too)
+        self.problems = []  # (key, what was wrong) of the rejected entries, the first 20
+        self.write_error = None  # why the first write failed; after it nothing more is written
+        self.warn = warn
 
     def __repr__(self): return f"HeatmapCache({str(self.root)!r})"
 
@@ -749,31 +913,56 @@ class HeatmapCache:
         k = json.dumps([digest, expression, scorer.name, scorer.version, int(scorer.input_size)], ensure_ascii=False)
         return hashlib.sha256(k.encode('utf-8')).hexdigest()
 
-    def path(self, key:str)->Path: return self.root / 'heatmaps' / key[:2] / f"{key}.npy"
+    def path(self, key:str)->Path: return self.root / 'heatmaps' / key[:2] / f"{key}.npz"
 
-    def get(self, key:str):
-        "The cached h×w map, or None."
-        p = self.path(key)
-        try: cells = np.load(p, allow_pickle=False)
-        except (OSError, ValueError, EOFError): self.misses += 1; return None
-        if cells.ndim != 2 or cells.dtype != np.float32: self.misses += 1; return None
-        self.hits += 1
-        return cells
+    def temporary(self, key:str)->Path:
+        "Where `put` writes an entry before renaming it into place (one name per process and thread)."
+        return self.path(key).with_suffix(f".{os.getpid()}.{threading.get_ident()}.tmp")
 
-    def put(self, key:str, cells:np.ndarray):
-        "Store an h×w map (atomically)."
-        p = self.path(key)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_suffix(f".{os.getpid()}.{threading.get_ident()}.tmp")
-        with open(tmp, 'wb') as f: np.save(f, np.ascontiguousarray(cells, np.float32))
-        os.replace(tmp, p)
+    def get(self, key:str, # the entry's key
+            shape:tuple|None=None, # the stored shape expected (`stored_shape`); None: any h×w
+           ): # the cached h×w float32 map, or None
+        "The cached map, or None: absent, unreadable, or failing `check_entry` (then counted in `rejected` and overwritten by the next `put`)."
+        try:
+            with np.load(self.path(key), allow_pickle=False) as z: cells, stored, checksum = z['cells'], str(z['key']), str(z['checksum'])
+        except (FileNotFoundError, NotADirectoryError): self.misses += 1; return None  # absent
+        except Exception as e: why = f"unreadable ({type(e).__name__}: {e})"  # a damaged zip fails in many ways: all are a miss
+        else: why = check_entry(cells, stored, checksum, key, shape)
+        if why is None: self.hits += 1; return cells
+        self.misses += 1; self.rejected += 1
+        if len(self.problems) < 20: self.problems.append((key, why))
+        return None
 
-    def __len__(self): return sum(1 for _ in (self.root / 'heatmaps').glob('*/*.npy')) if (self.root / 'heatmaps').is_dir() else 0
+    def put(self, key:str, cells:np.ndarray)->bool: # whether it was stored
+        "Store an h×w map with its key and checksum, atomically (a temporary file renamed into place); a failed write leaves no temporary file and stops further writes (`write_failed`)."
+        if self.write_error is not None: return False
+        cells = np.ascontiguousarray(cells, np.float32)
+        p, tmp = self.path(key), self.temporary(key)
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            with open(tmp, 'wb') as f: np.savez(f, cells=cells, key=np.array(key), checksum=np.array(_entry_checksum(key, cells)))
+            os.replace(tmp, p)
+            return True
+        except OSError as e:
+            self.write_failed(f"{p}: {type(e).__name__}: {e.strerror or e}")
+            return False
+        finally:
+            try: tmp.unlink(missing_ok=True)
+            except OSError: pass
+
+    def write_failed(self, reason:str):
+        "Note that the cache cannot be written: stop writing, and warn once (for this cache, not per entry)."
+        if self.write_error is not None: return
+        self.write_error = reason
+        if self.warn: warnings.warn(f"heatmap cache {self.root} cannot be written ({reason}); computing the heatmaps without storing them", CacheWriteWarning, stacklevel=3)
+
+    def __len__(self): return sum(1 for _ in (self.root / 'heatmaps').glob('*/*.npz')) if (self.root / 'heatmaps').is_dir() else 0
 
     def clear(self):
-        "Delete every cached heatmap."
+        "Delete every cached heatmap (entries of every format)."
         import shutil
         shutil.rmtree(self.root / 'heatmaps', ignore_errors=True)
+
 
 # %% ../nbs/01_gradcam.ipynb #7d72c2f3
 def _check_expressions(expressions)->list:
@@ -784,6 +973,13 @@ def _check_expressions(expressions)->list:
         if not e.strip(): raise ValueError(f"expressions[{i}]: empty expression {e!r}")
     return exprs
 
+def stored_shape(scorer, # a `Scorer`
+                 size:tuple, # (H, W) of the image
+                )->tuple|None: # the h×w of its stored maps for that image; None where the scorer does not say
+    "The shape of a scorer's stored maps for an image of `size` (its `stored_shape`, if it has one)."
+    f = getattr(scorer, 'stored_shape', None)
+    return tuple(int(v) for v in f(tuple(size))) if callable(f) else None
+
 def heatmap_cells(image:np.ndarray, # H×W×3 uint8 RGB (anything `load_image` reads)
                   expressions:list, # referring expressions
                   scorer=None, # a `Scorer`; None: `default_scorer()`
@@ -793,12 +989,13 @@ def heatmap_cells(image:np.ndarray, # H×W×3 uint8 RGB (anything `load_image` r
     exprs = _check_expressions(expressions)
     scorer = scorer or default_scorer()
     img = load_image(image)
+    shape = stored_shape(scorer, img.shape[:2])
     out = [None] * len(exprs)
     keys = None
     if cache is not None:
         dig = image_digest(img)
         keys = [cache.key(dig, e, scorer) for e in exprs]
-        for i, k in enumerate(keys): out[i] = cache.get(k)
+        for i, k in enumerate(keys): out[i] = cache.get(k, shape)
     todo = [i for i, c in enumerate(out) if c is None]
     if todo:
         uniq = list(dict.fromkeys(exprs[i] for i in todo))
@@ -807,6 +1004,9 @@ def heatmap_cells(image:np.ndarray, # H×W×3 uint8 RGB (anything `load_image` r
         cells = cells.detach().float().cpu().numpy()
         if callable(getattr(scorer, 'refine', None)): cells = np.asarray(scorer.refine(cells, img), np.float32)
         got = dict(zip(uniq, cells))
+        for e, c in got.items():  # never return, or store, a map the checks would reject
+            if not np.isfinite(c).all(): raise ValueError(f"scorer {scorer.name} {scorer.version}: the heatmap of {e!r} has {int((~np.isfinite(c)).sum())} non-finite values")
+            if shape is not None and c.shape != shape: raise ValueError(f"scorer {scorer.name}: the heatmap of {e!r} has shape {c.shape}, but its stored_shape is {shape}")
         for i in todo:
             out[i] = got[exprs[i]]
             if cache is not None: cache.put(keys[i], out[i])

@@ -161,7 +161,7 @@ def test_corrupt_cache_entry_is_a_miss(scorer, ds, tmp_path):
     img = ds.image('darknet_dog')
     cache = HeatmapCache(tmp_path)
     h = heatmap(img, 'the dog', scorer, cache)
-    p = next((tmp_path / 'heatmaps').glob('*/*.npy')); p.write_bytes(b'garbage')
+    p = next((tmp_path / 'heatmaps').glob('*/*.npz')); p.write_bytes(b'garbage')
     assert np.array_equal(heatmap(img, 'the dog', scorer, cache), h)
 
 
@@ -236,11 +236,11 @@ def test_upsample_is_pytorchs_interpolate_and_minmax():
         return torch.where(ok, (up - lo) / torch.where(ok, hi - lo, torch.ones_like(hi)), torch.zeros_like(up)).numpy()
     rng = np.random.default_rng(3)
     maps = np.stack([rng.random((14, 14)), rng.random((14, 14)) ** 4 * 1e-3, np.full((14, 14), 0.7), rng.random((14, 14)) * 1e-36]).astype(np.float32)
-    maps[1, 5, 6] = np.nan  # a NaN anywhere: PyTorch's min / max propagate it, and the map becomes zeros
+    # (a NaN is an error now, not a map of zeros: test_a_non_finite_cam_is_an_error_not_zeros)
     for size in ((480, 640), (37, 23), (14, 14), (20, 31)):
         out = upsample_cam(maps, size)
         assert out.dtype == np.float32 and out.shape == (4, *size) and np.abs(out - reference(maps, size)).max() <= 3e-7
-        assert not out[1].any() and not out[2].any() and not out[3].any() and out[0].min() == 0 and out[0].max() == 1
+        assert not out[2].any() and not out[3].any() and all(out[i].min() == 0 and out[i].max() == 1 for i in (0, 1))
 
 
 def test_upsample_rejects_bad_shapes():
@@ -275,3 +275,99 @@ def test_a_scorer_object_goes_to_worker_processes(ds, tmp_path):
     assert clone._model is None and clone._text_memo == {} and clone.version == sc.version and clone.design == sc.design
     hm = cache_heatmaps(ds, images=2, scorer=sc, cache=HeatmapCache(tmp_path), n_jobs=2, progress=False)
     assert len(hm) > 0 and all(c.shape == (14, 14) for c in hm.cells.values()) and hm.misses == len(hm)
+
+# ---------------------------------------------------------------- a cache that cannot lie (#20 item 6), or cannot be written (item 8)
+def _keys(cache, img, exprs, scorer):
+    from refexp_explain.gradcam import image_digest
+    return [cache.key(image_digest(img), e, scorer) for e in exprs]
+
+def test_poisoned_cache_entries_are_detected_recomputed_and_rewritten(scorer, ds, tmp_path):
+    "An entry of the wrong shape, one holding NaN, and another key's entry copied into place are each rejected, recomputed and rewritten: the maps equal the clean run's."
+    import shutil
+    from refexp_explain.gradcam import heatmap_cells, stored_shape
+    img, exprs = ds.image('darknet_dog'), ['the dog', 'the bicycle']
+    clean = [heatmap(img, e, scorer) for e in exprs]  # no cache at all (one expression a call: a batch of two adds in another order)
+    cache = HeatmapCache(tmp_path)
+    assert all(np.array_equal(heatmap(img, e, scorer, cache), c) for e, c in zip(exprs, clean))
+    k_dog, k_bike = _keys(cache, img, exprs, scorer)
+    shape = stored_shape(scorer, img.shape[:2])
+    good = cache.get(k_dog, shape)
+    nan = good.copy(); nan[3, 4] = np.nan
+    for poison in (lambda: cache.put(k_dog, np.zeros((14, 14), np.float32)),  # the wrong shape (a raw CAM), stored with its own key and checksum
+                   lambda: cache.put(k_dog, nan),  # one NaN cell
+                   lambda: shutil.copyfile(cache.path(k_bike), cache.path(k_dog))):  # the bicycle's entry under the dog's key
+        poison()
+        before = cache.rejected
+        got = heatmaps(img, exprs, scorer, cache)  # the bicycle's entry is read, the dog's recomputed alone
+        assert cache.rejected == before + 1, cache.problems
+        assert all(np.array_equal(a, b) for a, b in zip(got, clean))
+        assert np.array_equal(cache.get(k_dog, shape), good)  # and the entry was rewritten
+    assert [why.split(' ')[0] for _, why in cache.problems] == ['shape', '1', 'it']
+    p = cache.path(k_dog); raw = bytearray(p.read_bytes()); raw[len(raw) // 2] ^= 0xFF; p.write_bytes(bytes(raw))  # a flipped bit in the map
+    assert np.array_equal(heatmaps(img, exprs[:1], scorer, cache)[0], clean[0]) and cache.rejected == 4
+
+def test_a_non_finite_cam_is_an_error_not_zeros():
+    c = np.ones((14, 14), np.float32); c[2, 5] = np.nan; c[0, 0] = 2
+    with pytest.raises(ValueError, match=r'non-finite.*row 2, column 5'): upsample_cam(c, (50, 60))
+    c[2, 5] = np.inf
+    with pytest.raises(ValueError, match='non-finite'): upsample_cam(np.stack([np.ones_like(c), c]), (50, 60))
+
+def test_a_scorer_that_makes_a_nan_map_is_an_error_naming_it(scorer, ds, tmp_path):
+    class NaNScorer(Counting):
+        def score(self, A, e, i): return self.s.score(A, e, i) * float('nan')
+    cache = HeatmapCache(tmp_path)
+    with pytest.raises(ValueError, match="heatmap of 'the dog' has 196 non-finite"):
+        heatmap(ds.image('darknet_dog'), 'the dog', NaNScorer(ConceptScorer(design=Design(segments=0))), cache)
+    assert len(cache) == 0  # nothing stored
+
+@pytest.mark.parametrize('how', ['file-as-folder', 'directory-as-entry', 'disk-full'])
+def test_an_unwritable_cache_computes_without_storing_warns_once_and_leaves_no_temporary_files(scorer, ds, tmp_path, how):
+    import os, warnings
+    from refexp_explain.gradcam import CacheWriteWarning
+    img, exprs = ds.image('darknet_dog'), ['the dog', 'the bicycle', 'the red car']
+    clean = heatmaps(img, exprs, scorer)
+    root = tmp_path / 'cache'
+    if how == 'file-as-folder': root.write_text('not a folder')  # (root ignores chmod, so a read-only folder is simulated so)
+    cache = HeatmapCache(root)
+    for k in _keys(cache, img, exprs, scorer):
+        if how == 'directory-as-entry': cache.path(k).mkdir(parents=True)
+        if how == 'disk-full':  # the temporary file is /dev/full: every write fails with ENOSPC, as on a full disk
+            cache.path(k).parent.mkdir(parents=True, exist_ok=True); os.symlink('/dev/full', cache.temporary(k))
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter('always')
+        got = heatmaps(img, exprs, scorer, cache)
+        again = heatmaps(img, exprs, scorer, cache)
+    assert [type(x.message) for x in w] == [CacheWriteWarning], [str(x.message) for x in w]  # one warning for the cache, not one per entry
+    assert 'cannot be written' in str(w[0].message) and str(root) in str(w[0].message)
+    assert all(np.array_equal(a, b) for a, b in zip(got + again, clean + clean))
+    assert cache.write_error and not [p for p in tmp_path.rglob('*.tmp') if not p.is_symlink()]  # no temporary file left behind
+    if how == 'disk-full': assert not os.path.lexists(cache.temporary(_keys(cache, img, exprs, scorer)[0]))  # the one written to, removed
+
+# ---------------------------------------------------------------- latency (#20 item 14): the segmentation, and the photo memo
+def test_compiled_felzenszwalb_gives_scikit_images_labels(ds):
+    from skimage.segmentation import felzenszwalb as sk
+    from refexp_explain.gradcam import felzenszwalb
+    for iid in ['darknet_dog', 'opencv-doc_smarties', 'scikit-image_coffee']:
+        img = ds.image(iid)
+        assert np.array_equal(felzenszwalb(img, 300, 0.8, 50), sk(img, scale=300, sigma=0.8, min_size=50)), iid
+    rng = np.random.default_rng(0)
+    for shape, kw in [((1, 1, 3), {}), ((1, 9, 3), {}), ((9, 1, 3), {}), ((23, 17), dict(channel_axis=None)), ((30, 40, 3), {})]:
+        x = (rng.random(shape) * 255).astype(np.uint8)
+        x[:, : shape[1] // 2] = 100  # flat areas: many equal edge weights
+        for scale, min_size in [(1, 1), (50, 5), (1000, 30)]:
+            assert np.array_equal(felzenszwalb(x, scale, 0.8, min_size), sk(x, scale=scale, sigma=0.8, min_size=min_size, **kw)), (shape, scale)
+
+def test_photo_memo_keeps_features_and_segments_and_is_bounded(ds):
+    from refexp_explain.gradcam import PHOTO_MEMO, image_digest
+    sc = ConceptScorer()
+    img = ds.image('darknet_dog')
+    h1 = heatmap(img, 'the dog', sc)
+    m = sc._photos[image_digest(img)]
+    assert m['A'].shape == (1, 1280, 14, 14) and isinstance(m['labels'], np.ndarray)  # kept, the segments' Future resolved
+    A, lab = m['A'], m['labels']
+    h2 = heatmap(img, 'the bicycle on the left', sc)
+    assert sc._photos[image_digest(img)]['A'] is A and sc._photos[image_digest(img)]['labels'] is lab  # reused, not recomputed
+    fresh = ConceptScorer()
+    assert np.array_equal(h2, heatmap(img, 'the bicycle on the left', fresh)) and np.array_equal(h1, heatmap(img, 'the dog', fresh))
+    for iid in list(ds.images)[1:PHOTO_MEMO + 2]: sc.segments(ds.image(iid))
+    assert len(sc._photos) == PHOTO_MEMO and image_digest(img) not in sc._photos  # bounded: the least recently used photo went
