@@ -23,13 +23,13 @@ from .clusters import find_candidates, candidate_boxes
 from . import gradcam
 
 # %% auto #0
-__all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'QUEUED', 'SUMMARY_COLUMNS', 'iou', 'diou', 'ordinal',
-           'outcome_labels', 'outcome', 'pointing', 'StatResult', 'expected_counts', 'chi2_independence',
+__all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'QUEUED', 'TASKS_PER_WORKER', 'SUMMARY_COLUMNS', 'iou', 'diou',
+           'ordinal', 'outcome_labels', 'outcome', 'pointing', 'StatResult', 'expected_counts', 'chi2_independence',
            'fisher_exact', 'mcnemar', 'choose_test', 'bootstrap_ci', 'Prediction', 'Method', 'register_method',
            'get_method', 'Upsampled', 'gradcam_method', 'centre_method', 'random_boxes', 'random_method',
-           'score_prediction', 'summarise', 'Results', 'select_images', 'default_workers', 'evaluate', 'Comparison',
-           'compare', 'plot_outcomes', 'show_gallery', 'markdown_table', 'summary_table', 'report_markdown',
-           'save_results', 'load_results']
+           'score_prediction', 'summarise', 'Results', 'select_images', 'default_workers', 'workers_for', 'evaluate',
+           'Comparison', 'compare', 'plot_outcomes', 'show_gallery', 'markdown_table', 'summary_table',
+           'report_markdown', 'save_results', 'load_results']
 
 # %% ../nbs/04_evaluation.ipynb #d70851ed
 def _boxes(boxes, what:str='box')->np.ndarray:
@@ -440,6 +440,15 @@ def default_workers()->int:
     "The workbench's default number of workers (the command line's `--jobs`, the explorer's threads): the CPU count, at most 4."
     return min(os.cpu_count() or 1, 4)
 
+TASKS_PER_WORKER = 120  # expressions each worker must have before `evaluate` starts workers (see `workers_for`)
+
+def workers_for(n_jobs, # what the caller asked for (joblib's n_jobs: None, N, -1, …)
+                tasks:int, # expressions whose work would go to the workers
+               )->int: # workers to use; 1: none, all in this process
+    "Workers worth starting for `tasks` expressions: what `n_jobs` asks for, but only as many as get `TASKS_PER_WORKER` each."
+    n = effective_n_jobs(n_jobs)
+    return 1 if n <= 1 else max(1, min(n, int(tasks) // TASKS_PER_WORKER))
+
 
 def evaluate(dataset, # a Dataset, or the path of a dataset folder
              method:str='gradcam', # a name in METHODS
@@ -469,6 +478,7 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
     for s in ds:
         if s.image.id in by_image: by_image[s.image.id].append(s)
     records, t_start = [], time.perf_counter()
+    if 'parallel' in m.needs: n_jobs = workers_for(n_jobs, sum(map(len, by_image.values())))  # small work: no workers to start
     local = effective_n_jobs(n_jobs) == 1
     # tasks queued before the workers run them: in this process, a few images' full-size maps; over workers, whose tasks hold only
     # the cells, long queues (each run of the queue ends with its slowest task while the other workers wait)
@@ -513,7 +523,7 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
         score_queue()
     wall = time.perf_counter() - t_start
     dinfo = dict(name=ds.name, path=str(ds.root), version=ds.meta.get('version'), images=len(ids), expressions=len(records))
-    minfo = dict(name=method, k=int(k), threshold=float(threshold), options=_plain(ctx), wall_seconds=wall,
+    minfo = dict(name=method, k=int(k), threshold=float(threshold), options=_plain(ctx), wall_seconds=wall, workers=int(effective_n_jobs(n_jobs)),
                  cache=(None if ctx_run.get('cache') is None else str(getattr(ctx_run['cache'], 'root', ctx_run['cache']))) if 'cache' in m.needs else None)
     return Results(dinfo, minfo, params.to_dict(), _versions(scorer), summarise(records, k), records)
 

@@ -13,7 +13,7 @@ from typing import Callable, Sequence
 import numpy as np
 import pandas as pd
 import cv2
-from joblib import Parallel, delayed
+from joblib import Parallel, delayed, effective_n_jobs
 from tqdm.auto import tqdm
 from fastcore.meta import delegates
 
@@ -63,10 +63,23 @@ def _by_image(samples:list)->list:
     return list(groups.values())
 
 def _image_cells(path, exprs:list, scorer, cache_root):
-    "Worker: the stored maps of one image's expressions (from the cache, computing what is missing)."
-    cache = None if cache_root is None else gradcam.HeatmapCache(cache_root)
+    "Worker: the stored maps of one image's expressions (from the cache, computing what is missing), the cache's counts, and why it could not be written (or None)."
+    cache = None if cache_root is None else gradcam.HeatmapCache(cache_root, warn=False)  # the caller's cache warns, once for all workers
     cells = gradcam.heatmap_cells(load_image(path), exprs, scorer, cache)
-    return cells, (cache.hits if cache else 0), (cache.misses if cache else len(exprs))
+    if cache is None: return cells, 0, len(exprs), None  # (not `if cache`: an empty cache has len 0)
+    return cells, cache.hits, cache.misses, cache.write_error
+
+def _cached_cells(path, exprs:list, scorer, cache)->list|None:
+    "The stored maps of one image's expressions when the cache holds (valid entries of) all of them, read in this process; else None."
+    s = scorer or gradcam.default_scorer()  # (its name, version and stored shape: no model is loaded)
+    img = load_image(path)
+    dig, shape = gradcam.image_digest(img), gradcam.stored_shape(s, img.shape[:2])
+    out = []
+    for e in exprs:
+        c = cache.get(cache.key(dig, e, s), shape)
+        if c is None: return None
+        out.append(c)
+    return out
 
 def _scorer_info(scorer)->dict:
     s = scorer or gradcam.default_scorer()
@@ -80,17 +93,27 @@ def cache_heatmaps(dataset, # a Dataset or the path of a dataset folder
                    n_jobs:int|None=None, # joblib workers (processes); None: 1, or what `joblib.parallel_config` sets
                    progress:bool=True, # show a progress bar
                   )->Heatmaps:
-    "Compute (or read from the cache) every sample's heatmap once, in parallel over images."
+    "Compute (or read from the cache) every sample's heatmap once: what the cache holds is read here, the rest computed in parallel over images."
     ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset)
     if cache is None: cache = gradcam.HeatmapCache()
     root = None if cache is False else cache.root
     groups = _by_image(select_samples(ds, images))
-    jobs = (delayed(_image_cells)(g[0].image.path, [s.expression for s in g], scorer, root) for g in groups)
-    cells, sizes, hits, misses = {}, {}, 0, 0
-    out = Parallel(n_jobs=n_jobs, return_as='generator')(jobs)
-    for g, (cs, h, m) in zip(groups, tqdm(out, total=len(groups), desc='heatmaps', unit='image', disable=not progress, leave=False)):
-        for s, c in zip(g, cs): cells[s.id], sizes[s.id] = np.asarray(c, np.float32), (s.image.height, s.image.width)
-        hits, misses = hits + h, misses + m
+    got, hits, misses = {}, 0, 0  # group index → its maps
+    if cache is not False:  # a warm cache needs no workers: reading an entry takes well under a millisecond, starting a worker seconds
+        for j, g in enumerate(tqdm(groups, desc='cached heatmaps', unit='image', disable=not progress, leave=False)):
+            cs = _cached_cells(g[0].image.path, [s.expression for s in g], scorer, cache)
+            if cs is not None: got[j], hits = cs, hits + len(cs)
+    todo = [j for j in range(len(groups)) if j not in got]
+    if todo:
+        jobs = (delayed(_image_cells)(groups[j][0].image.path, [s.expression for s in groups[j]], scorer, root) for j in todo)
+        nj = n_jobs if effective_n_jobs(n_jobs) <= len(todo) else len(todo)  # never more workers than images to compute
+        out = Parallel(n_jobs=nj, return_as='generator')(jobs)
+        for j, (cs, h, m, err) in zip(todo, tqdm(out, total=len(todo), desc='heatmaps', unit='image', disable=not progress, leave=False)):
+            got[j], hits, misses = cs, hits + h, misses + m
+            if err is not None: cache.write_failed(err)  # one warning for all the workers' failed writes
+    cells, sizes = {}, {}
+    for j, g in enumerate(groups):
+        for s, c in zip(g, got[j]): cells[s.id], sizes[s.id] = np.asarray(c, np.float32), (s.image.height, s.image.width)
     return Heatmaps(cells, sizes, _scorer_info(scorer), hits, misses)
 
 # %% ../nbs/05_sweep.ipynb #46a9bdb8

@@ -1,4 +1,5 @@
 "Tests of refexp_explain.evaluation: scores, statistics against R, methods, the evaluation run, saving and loading."
+import os
 import itertools, json, math
 from pathlib import Path
 import numpy as np, pandas as pd, pytest
@@ -271,12 +272,24 @@ def test_gradcam_method_small(ds, tmp_path, monkeypatch):
     assert [r['candidates'] for r in r2.records] == [r['candidates'] for r in r1.records]
 
 
-def test_gradcam_records_do_not_depend_on_the_workers(ds, tmp_path):
+def test_gradcam_records_do_not_depend_on_the_workers(ds, tmp_path, monkeypatch):
     "The clustering mapped over 2 joblib workers gives the records of the serial run (the seconds aside)."
+    from refexp_explain import evaluation
     from refexp_explain.gradcam import HeatmapCache
     cache = HeatmapCache(tmp_path / 'cache')
     ids = [i for i in ds.images][:2]
     one = evaluate(ds, 'gradcam', images=ids, cache=cache, progress=False)
+    monkeypatch.setattr(evaluation, 'TASKS_PER_WORKER', 1)  # a few expressions are worth two workers here, to compare them
     two = evaluate(ds, 'gradcam', images=ids, cache=cache, progress=False, n_jobs=2)
-    strip = lambda r: [{k: v for k, v in x.items() if k != 'seconds'} for x in r.records]
+    strip = lambda r: [{k: v for k, v in x.items() if k not in ('seconds',)} for x in r.records]
     assert len(one.records) > 5 and strip(one) == strip(two)
+    assert one.method['workers'] == 1 and two.method['workers'] == 2
+
+def test_small_work_runs_without_workers(ds, tmp_path):
+    "Workers start only when each gets TASKS_PER_WORKER expressions: a few images run in this process whatever n_jobs asks (#20 item 14)."
+    from refexp_explain.evaluation import workers_for, TASKS_PER_WORKER
+    from refexp_explain.gradcam import HeatmapCache
+    assert workers_for(2, 18) == 1 and workers_for(4, 2 * TASKS_PER_WORKER) == 2 and workers_for(2, 336) == 2 and workers_for(1, 10_000) == 1
+    assert workers_for(-1, 10 * TASKS_PER_WORKER) == min(os.cpu_count(), 10) and workers_for(None, 10_000) == 1
+    r = evaluate(ds, 'gradcam', images=2, cache=HeatmapCache(tmp_path / 'cache'), progress=False, n_jobs=2)
+    assert r.method['workers'] == 1 and len(r.records) < TASKS_PER_WORKER

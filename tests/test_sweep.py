@@ -250,3 +250,17 @@ def test_explorer_update_logic(cached):
         assert ex.dataset_worker.started - n0 < 10 and ex.sample_worker.started - m0 < 30
         with pytest.raises(ValueError, match='unknown control'): ex.set(t_x=1)
     finally: ex.close()
+
+def test_cache_heatmaps_on_an_unwritable_cache_warns_once_for_all_workers(tmp_path):
+    "A cache folder that cannot be written (a file stands where it should be): the maps are computed, with one CacheWriteWarning for the call, not one per worker or image (#20 item 8)."
+    import warnings
+    ds = load_dataset(DATA)
+    images = list(ds.images)[:2]
+    blocked = tmp_path / 'cache'; blocked.write_text('not a folder')
+    cache = gradcam.HeatmapCache(blocked)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter('always')
+        hm = cache_heatmaps(ds, images, cache=cache, n_jobs=2, progress=False)
+    assert [type(x.message) for x in w] == [gradcam.CacheWriteWarning] and cache.write_error
+    assert len(hm) == len(select_samples(ds, images)) and hm.misses == len(hm)
+    assert not list(tmp_path.rglob('*.tmp'))
