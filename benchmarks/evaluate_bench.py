@@ -8,7 +8,10 @@ Reported: the process wall time (imports, model load, evaluation), its CPU time 
 time, and the load average (the machine is shared: compare CPU time when it is busy).
 Targets of the issue: cold <= 180 s and warm <= 15 s on 2 cores.
 
-Usage: python benchmarks/evaluate_bench.py [DATASET] [--threads N] [--jobs N] [--images N] [--save DIR] [--json OUT.json] [--cache DIR [--warm-only]]
+With --splits FILE (e.g. ../shared/data/refexp-real/splits.json: image ids under 'tune' and 'report'), the figures are also
+printed for each half of the images.
+
+Usage: python benchmarks/evaluate_bench.py [DATASET] [--threads N] [--jobs N] [--images N] [--save DIR] [--json OUT.json] [--cache DIR [--warm-only]] [--splits FILE]
 """
 import argparse, json, os, subprocess, sys, tempfile, time
 from pathlib import Path
@@ -55,6 +58,7 @@ def main(argv=None):
     ap.add_argument('--cache', default=None, help='heatmap cache folder to use and keep (default: a temporary one, emptied first)')
     ap.add_argument('--warm-only', action='store_true', help='skip the cold run (with --cache: time a cache filled earlier)')
     ap.add_argument('--jobs', type=int, default=None, help="joblib workers for the clustering (evaluate(n_jobs=...); default: the CLI's, the CPU count, at most 4)")
+    ap.add_argument('--splits', default=None, help="JSON file of image-id lists ('tune', 'report'): also print the figures of each half")
     ap.add_argument('--child', action='store_true', help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child: return child(args)  # (the parent passes --jobs: the child's imports are timed)
@@ -81,6 +85,12 @@ def main(argv=None):
               f"evaluate {r['evaluate_s']:.1f} s; cache hits {r['hits']}, misses {r['misses']}; load average at the end {r.get('load')})")
     table = pd.concat({r.name: r.table()[COLS] for r in [res, *others]}, names=['method', 'difficulty'])
     print(table.to_string(float_format=lambda v: f"{v:.3f}"))
+    if args.splits:
+        from refexp_explain.evaluation import summarise
+        halves = {k: set(v) for k, v in json.loads(Path(args.splits).read_text()).items() if isinstance(v, list)}
+        rows = {h: summarise([r for r in res.records if r['image'] in ids], res.k)['all'] for h, ids in halves.items()}
+        print(f"\ngradcam by half of {args.splits}:")
+        print(pd.DataFrame(rows).T[COLS].to_string(float_format=lambda v: f"{v:.3f}"))
     cmps = {o.name: compare(res, o) for o in others}
     for name, c in cmps.items():
         print(f"\ngradcam versus {name}:")

@@ -23,12 +23,12 @@ from .data import load_image
 # %% auto #0
 __all__ = ['COLORMAPS', 'ASSETS', 'COLOURS', 'LOCATIONS', 'EMPHASIS', 'PLACE_WORDS', 'STOP', 'RELATIONS', 'ATTRIBUTE_MARKERS',
            'ING_NOT_VERBS', 'ED_NOT_VERBS', 'COMPOUND_ED', 'READER_VERSION', 'LIGHT_NOUNS', 'DETERMINERS', 'BACKBONES',
-           'PHOTO_MEMO', 'MAX_SEGMENT_SIDE', 'CACHE_FORMAT', 'gradcam_jet', 'opencv_jet', 'mpl_jet', 'colormap',
-           'threshold_intervals', 'gradcam_cells', 'upsample_cam', 'resolve_device', 'torch_threads', 'grad_cam',
-           'Scorer', 'imagenet_classes', 'concept_groups', 'words', 'Parsed', 'parse', 'colour_membership', 'cell_mask',
-           'location_mask', 'mask_term', 'preprocess', 'Design', 'ConceptScorer', 'default_scorer', 'felzenszwalb',
-           'image_segments', 'segment_means', 'refine_cam', 'image_digest', 'CacheWriteWarning', 'check_entry',
-           'HeatmapCache', 'stored_shape', 'heatmap_cells', 'heatmaps', 'heatmap']
+           'SMALL_TEXT_BATCH', 'PHOTO_MEMO', 'MAX_SEGMENT_SIDE', 'CACHE_FORMAT', 'gradcam_jet', 'opencv_jet', 'mpl_jet',
+           'colormap', 'threshold_intervals', 'gradcam_cells', 'upsample_cam', 'resolve_device', 'torch_threads',
+           'grad_cam', 'Scorer', 'imagenet_classes', 'concept_groups', 'words', 'Parsed', 'parse', 'colour_membership',
+           'cell_mask', 'location_mask', 'mask_term', 'preprocess', 'Design', 'ConceptScorer', 'default_scorer',
+           'felzenszwalb', 'image_segments', 'segment_means', 'refine_cam', 'image_digest', 'CacheWriteWarning',
+           'check_entry', 'HeatmapCache', 'stored_shape', 'heatmap_cells', 'heatmaps', 'heatmap']
 
 # %% ../nbs/01_gradcam.ipynb #9de6282a
 @njit(cache=True, nogil=True)
@@ -512,6 +512,7 @@ def _cache_root(root=None)->Path:
     "The cache folder: `root`, else $REFEXP_CACHE, else ~/.cache/refexp-explain."
     return Path(root or os.environ.get('REFEXP_CACHE') or Path.home() / '.cache' / 'refexp-explain').expanduser()
 
+SMALL_TEXT_BATCH = 8  # the text encoder runs batches of at most this many texts (one or a few expressions) on one PyTorch thread
 PHOTO_MEMO = 4  # photos whose features and segments a scorer keeps in memory, least recently used dropped (≈ 4 MB each at 1024×683)
 _PHOTO_LOCK = threading.Lock()  # guards every scorer's photo memo (a lock does not pickle, so it is not the scorer's)
 
@@ -591,7 +592,9 @@ class ConceptScorer:
         return self._encoder
 
     def _embed(self, texts:list)->np.ndarray:
-        return self.encoder.encode(list(texts), batch_size=256, normalize_embeddings=True, convert_to_numpy=True, show_progress_bar=False)
+        texts = list(texts)
+        with torch_threads(1 if len(texts) <= SMALL_TEXT_BATCH else None):  # a few short texts: one thread (see 4.4)
+            return self.encoder.encode(texts, batch_size=256, normalize_embeddings=True, convert_to_numpy=True, show_progress_bar=False)
 
     @property
     def vocab(self):
