@@ -251,6 +251,8 @@ class HFScorer:
 
     def __repr__(self): return f"{type(self).__name__}({self.source!r}, layer={self.layer!r}, device='{self.device}')"
 
+    def stored_shape(self, size:tuple)->tuple: return self.grid  # (what the heatmap cache checks an entry against: the patch grid, whatever the photo)
+
     def pixels(self, image:np.ndarray)->torch.Tensor:
         "1×3×S×S on the device: the photo squashed to the model's input, rescaled and normalised by its image processor."
         x = self.image_processor(images=[squash(image, self.input_size)], do_resize=False, do_center_crop=False, return_tensors='pt')
