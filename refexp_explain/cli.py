@@ -212,7 +212,9 @@ def build_parser()->argparse.ArgumentParser:
     e.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     e.add_argument('--quiet', action='store_true', help='no progress bar')
     e.add_argument('--jobs', type=int, default=ev.default_workers(), metavar='N',
-                   help='worker processes for the clustering (default: the CPU count, at most 4; 1: none, all in this process; -1: all cores)')
+                   help='worker processes for the clustering (default: the CPU count, at most 4; 1: none, all in this process; -1: all cores); '
+                        'never more than the CPUs or the images (more would only compete for the cores, each with its own memory), '
+                        'and none for small work (under 120 expressions a worker: starting one costs seconds)')
     e.set_defaults(func=cmd_evaluate)
     l = sub.add_parser('locate', help='find the regions an expression describes in one image',
                        description='Print the ranked candidate boxes of EXPRESSION on IMAGE as JSON and write a figure (boxes, heatmap, clusters).',

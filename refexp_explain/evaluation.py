@@ -28,8 +28,9 @@ __all__ = ['NEEDS', 'METHODS', 'CENTRE_SIDES', 'RESULT_KEYS', 'QUEUED', 'TASKS_P
            'expected_counts', 'chi2_independence', 'fisher_exact', 'mcnemar', 'choose_test', 'bootstrap_ci',
            'Prediction', 'Method', 'register_method', 'get_method', 'Upsampled', 'gradcam_method', 'centre_method',
            'random_boxes', 'random_method', 'score_prediction', 'summarise', 'Results', 'select_images',
-           'default_workers', 'workers_for', 'evaluate', 'Comparison', 'compare', 'plot_outcomes', 'show_gallery',
-           'markdown_table', 'atomic_write', 'summary_table', 'report_markdown', 'save_results', 'load_results']
+           'default_workers', 'cap_workers', 'workers_for', 'evaluate', 'Comparison', 'compare', 'plot_outcomes',
+           'show_gallery', 'markdown_table', 'atomic_write', 'summary_table', 'report_markdown', 'save_results',
+           'load_results']
 
 # %% ../nbs/04_evaluation.ipynb #d70851ed
 def _boxes(boxes, what:str='box')->np.ndarray:
@@ -499,11 +500,18 @@ def default_workers()->int:
 
 TASKS_PER_WORKER = 120  # expressions each worker must have before `evaluate` starts workers (see `workers_for`)
 
+def cap_workers(n_jobs, # what the caller asked for (joblib's n_jobs: None, N, -1, …)
+                units:int, # how many pieces the work comes in (images)
+               )->int: # worker processes to start; 1: none
+    "What `n_jobs` asks for, but never more workers than CPUs (more only compete for the cores, each with its own memory) or than pieces of work (a worker without one only costs its start)."
+    return max(1, min(effective_n_jobs(n_jobs), os.cpu_count() or 1, int(units)))
+
 def workers_for(n_jobs, # what the caller asked for (joblib's n_jobs: None, N, -1, …)
                 tasks:int, # expressions whose work would go to the workers
+                images:int|None=None, # the images they come from (None: no cap by images)
                )->int: # workers to use; 1: none, all in this process
-    "Workers worth starting for `tasks` expressions: what `n_jobs` asks for, but only as many as get `TASKS_PER_WORKER` each."
-    n = effective_n_jobs(n_jobs)
+    "Workers worth starting for `tasks` expressions: what `n_jobs` asks for, capped by `cap_workers`, and only as many as get `TASKS_PER_WORKER` each."
+    n = cap_workers(n_jobs, tasks if images is None else images)
     return 1 if n <= 1 else max(1, min(n, int(tasks) // TASKS_PER_WORKER))
 
 
@@ -536,7 +544,7 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
     for s in ds:
         if s.image.id in by_image: by_image[s.image.id].append(s)
     records, t_start = [], time.perf_counter()
-    if 'parallel' in m.needs: n_jobs = workers_for(n_jobs, sum(map(len, by_image.values())))  # small work: no workers to start
+    if 'parallel' in m.needs: n_jobs = workers_for(n_jobs, sum(map(len, by_image.values())), len(by_image))  # small work: no workers
     local = effective_n_jobs(n_jobs) == 1
     # tasks queued before the workers run them: in this process, a few images' full-size maps; over workers, whose tasks hold only
     # the cells, long queues (each run of the queue ends with its slowest task while the other workers wait)

@@ -20,7 +20,7 @@ from fastcore.meta import delegates
 from .data import DIFFICULTIES, Dataset, Sample, load_dataset, load_image
 from .regions import Params, FIELDS
 from .clusters import find_candidates, run_stages, Stages, cluster_labels
-from .evaluation import Prediction, score_prediction, summarise, outcome_labels, select_images, default_workers
+from .evaluation import Prediction, score_prediction, summarise, outcome_labels, select_images, default_workers, cap_workers
 from . import gradcam
 
 # %% auto #0
@@ -106,7 +106,7 @@ def cache_heatmaps(dataset, # a Dataset or the path of a dataset folder
     todo = [j for j in range(len(groups)) if j not in got]
     if todo:
         jobs = (delayed(_image_cells)(groups[j][0].image.path, [s.expression for s in groups[j]], scorer, root) for j in todo)
-        nj = n_jobs if effective_n_jobs(n_jobs) <= len(todo) else len(todo)  # never more workers than images to compute
+        nj = cap_workers(n_jobs, len(todo))  # never more workers than CPUs, or than images to compute
         out = Parallel(n_jobs=nj, return_as='generator')(jobs)
         for j, (cs, h, m, err) in zip(todo, tqdm(out, total=len(todo), desc='heatmaps', unit='image', disable=not progress, leave=False)):
             got[j], hits, misses = cs, hits + h, misses + m
@@ -266,7 +266,7 @@ def _records(samples:list, heatmaps:Heatmaps, settings:list, k:int, threshold:fl
     def parts():  # each image's records as it is done
         if not (n_jobs in (None, 1) and (stale is not None or memo is not None)):  # worker processes
             jobs = (delayed(_score_image)(g, [heatmaps.cells[s.id] for s in g], settings, k, threshold) for g in groups)
-            yield from tqdm(Parallel(n_jobs=n_jobs, return_as='generator')(jobs), total=len(groups), desc='sweep', unit='image', disable=not progress, leave=False)
+            yield from tqdm(Parallel(n_jobs=cap_workers(n_jobs, len(groups)), return_as='generator')(jobs), total=len(groups), desc='sweep', unit='image', disable=not progress, leave=False)
         elif threads <= 1: yield from (one(g) for g in groups)  # in this process: stale checks between images, a lasting memo
         else:
             with ThreadPoolExecutor(threads) as ex:  # the compiled kernels release the GIL, so threads share the work and the memo

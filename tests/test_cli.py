@@ -193,3 +193,11 @@ def test_sigterm_stops_workers(tmp_path):
     t1 = time.time()
     while time.time() - t1 < 20 and any(map(running, workers)): time.sleep(0.5)
     assert not [w for w in workers if running(w)], 'workers still running 20 s after SIGTERM'
+
+def test_jobs_capped(capsys, tmp_path, monkeypatch):
+    "`--jobs 1000` on one image starts no worker process (never more than the images or the CPUs), and says so in the results."
+    monkeypatch.setenv('REFEXP_CACHE', str(tmp_path / 'cache'))
+    code, out, err = run(capsys, ['evaluate', '--jobs', '1000', '--images', '1', '--no-figures', '--quiet', '--out', str(tmp_path / 'res')])
+    assert code == 0, err
+    assert json.loads((tmp_path / 'res' / 'results.json').read_text())['method']['workers'] == 1
+    assert '--jobs' in run(capsys, ['evaluate', '--help'])[1] and 'never more than the CPUs or the images' in ' '.join(run(capsys, ['evaluate', '--help'])[1].split())
