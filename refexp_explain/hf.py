@@ -27,7 +27,8 @@ class ModelNotFound(FileNotFoundError):
 
 def hub_offline()->bool:
     "Whether HF_HUB_OFFLINE (or TRANSFORMERS_OFFLINE) is set to a true value now."
-    return any(os.environ.get(v, '').strip().lower() in ('1', 'true', 'yes', 'on') for v in ('HF_HUB_OFFLINE', 'TRANSFORMERS_OFFLINE'))
+    flags = (os.environ.get(v, '').strip().lower() for v in ('HF_HUB_OFFLINE', 'TRANSFORMERS_OFFLINE'))
+    return any(f in ('1', 'true', 'yes', 'on') for f in flags)
 
 def model_source(name:str, # a model folder, or a Hugging Face model id such as 'Salesforce/blip-image-captioning-base'
                  kind:str='hf', # the scorer kind, for messages
@@ -37,9 +38,11 @@ def model_source(name:str, # a model folder, or a Hugging Face model id such as 
     if not name: raise ValueError(f"{kind}: empty model name (expected a folder or a Hugging Face model id)")
     p = Path(name).expanduser()
     if p.is_dir():
-        if not (p / 'config.json').is_file(): raise ModelNotFound(f"{kind}: folder {str(p)!r} has no config.json (not a saved transformers model)")
+        if not (p / 'config.json').is_file():
+            raise ModelNotFound(f"{kind}: folder {str(p)!r} has no config.json (not a saved transformers model)")
         return str(p.resolve())
-    if name.startswith(('/', '.', '~')) or name.count('/') > 1: raise ModelNotFound(f"{kind}: no such model folder {name!r}")
+    if name.startswith(('/', '.', '~')) or name.count('/') > 1:
+        raise ModelNotFound(f"{kind}: no such model folder {name!r}")
     return name
 
 def _not_found(kind:str, name:str)->ModelNotFound:
@@ -47,14 +50,14 @@ def _not_found(kind:str, name:str)->ModelNotFound:
     get = (f"download it once where there is internet (`hf download {name}`) into the Hugging Face cache, "
            f"or pass the folder `save_pretrained` wrote")
     why = "HF_HUB_OFFLINE is set, so nothing was downloaded" if hub_offline() else "and it could not be downloaded"
-    return ModelNotFound(f"{kind}: model {name!r} is not on disk (no folder of that name, not in the Hugging Face cache {HF_HUB_CACHE}); "
-                         f"{why}: {get}")
+    return ModelNotFound(f"{kind}: model {name!r} is not on disk (no folder of that name, "
+                         f"not in the Hugging Face cache {HF_HUB_CACHE}); {why}: {get}")
 
 def load_pretrained(loader, # a class with `from_pretrained`: a model class, AutoImageProcessor, AutoTokenizer
                     name:str, # from `model_source`
                     kind:str='hf', # for messages
                    ):
-    "`loader.from_pretrained(name)`, offline when HF_HUB_OFFLINE says so; a model that is not there is one `ModelNotFound` line."
+    "`loader.from_pretrained(name)`, offline when HF_HUB_OFFLINE says so; a missing model is one `ModelNotFound` line."
     folder = Path(name).is_dir()
     try: return loader.from_pretrained(name, local_files_only=hub_offline() or folder)
     except OSError as e:
@@ -63,7 +66,7 @@ def load_pretrained(loader, # a class with `from_pretrained`: a model class, Aut
 
 # %% ../nbs/08_hf.ipynb #59a5d12f
 def submodule(model:torch.nn.Module, # the model
-              path:str, # dotted path; integers index module lists, negative ones from the end ('vision_model.encoder.layers.-1.layer_norm1')
+              path:str, # dotted path; integers index module lists, negative from the end ('….layers.-1.layer_norm1')
              )->torch.nn.Module:
     "The module at a dotted path; an error naming the first part that does not exist."
     m = model
@@ -71,7 +74,8 @@ def submodule(model:torch.nn.Module, # the model
         try: m = m[int(part)] if part.lstrip('-').isdigit() else getattr(m, part)
         except (AttributeError, IndexError, TypeError, KeyError): m = None
         if not isinstance(m, torch.nn.Module):
-            raise ValueError(f"layer {path!r}: {'.'.join(path.split('.')[:i]) or type(model).__name__} has no module {part!r}")
+            where = '.'.join(path.split('.')[:i]) or type(model).__name__
+            raise ValueError(f"layer {path!r}: {where} has no module {part!r}")
     return m
 
 # %% ../nbs/08_hf.ipynb #4b229547
@@ -79,13 +83,14 @@ def submodule(model:torch.nn.Module, # the model
 def explained(module:torch.nn.Module, # the explained layer (its output: 1×T×C for the one image)
               n:int, # copies, one per expression
              ):
-    "Run the forward inside this block: the layer's output becomes `n` copies that require grad, kept in the yielded dict as 'a'."
+    "Run the forward inside: the layer's output becomes `n` copies that require grad, yielded in a dict as 'a'."
     box = {}
     def hook(mod, inputs, out):
         t = out[0] if isinstance(out, tuple) else out
-        if not torch.is_tensor(t): raise TypeError(f"the explained layer {type(mod).__name__} returns {type(t).__name__}, not a tensor")
-        if 'a' in box: raise RuntimeError(f"the explained layer {type(mod).__name__} ran twice in one forward")
-        if t.shape[0] != 1: raise RuntimeError(f"the explained layer saw a batch of {t.shape[0]}, expected the one image")
+        name = type(mod).__name__
+        if not torch.is_tensor(t): raise TypeError(f"the explained layer {name} returns a {type(t).__name__}")
+        if 'a' in box: raise RuntimeError(f"the explained layer {name} ran twice in one forward")
+        if t.shape[0] != 1: raise RuntimeError(f"the explained layer {name} saw a batch of {t.shape[0]}, not 1")
         box['a'] = t.detach().expand(n, *t.shape[1:]).clone().requires_grad_(True)
         return (box['a'], *out[1:]) if isinstance(out, tuple) else box['a']
     handle = module.register_forward_hook(hook)
@@ -94,13 +99,13 @@ def explained(module:torch.nn.Module, # the explained layer (its output: 1×T×C
     finally: handle.remove()
 
 @contextmanager
-def recorded(module:torch.nn.Module, # an attention module returning (context, attention probabilities), e.g. BLIP's `crossattention.self`
+def recorded(module:torch.nn.Module, # an attention returning (context, probabilities): BLIP's `crossattention.self`
             ):
-    "Run the forward inside this block: the module's attention probabilities, in the graph, are kept in the yielded dict as 'probs'."
+    "Run the forward inside: the module's attention probabilities, in the graph, are yielded in a dict as 'probs'."
     box = {}
     def hook(mod, inputs, out):
         if not (isinstance(out, tuple) and len(out) > 1 and torch.is_tensor(out[1])):
-            raise TypeError(f"layer {type(mod).__name__} returns no attention probabilities (name an attention's `.self` module)")
+            raise TypeError(f"layer {type(mod).__name__} returns no attention probabilities (name a `.self`)")
         box['probs'] = out[1]
     handle = module.register_forward_hook(hook)
     try:
@@ -135,7 +140,7 @@ def attention_cam(probs:torch.Tensor, # n×heads×L×T cross-attention of the te
                   rows:torch.Tensor, # n×L: the text tokens whose attention is averaged (`inner_tokens` for ITM)
                   grid:tuple, # (h, w) patch grid
                  )->torch.Tensor: # n×h×w
-    "LAVIS's Grad-CAM of BLIP ITM: attention × ReLU(gradient) over the patches, averaged over heads and over the chosen text tokens."
+    "LAVIS's Grad-CAM of BLIP ITM: attention × ReLU(gradient) on the patches, averaged on heads and chosen tokens."
     p = _prefix(probs.shape[-1], grid)
     g = (probs[..., p:] * grads[..., p:].clamp(min=0)).mean(1)  # n×L×hw
     rows = rows.to(g.dtype)
@@ -152,18 +157,21 @@ def tiny_model(kind:str, # 'hf-caption', 'hf-itm', 'hf-clip' or 'hf-siglip'
                patch_size:int=16, # its patch side (64/16: a 4×4 grid)
                layers:int=2, # blocks of each encoder / decoder
               )->Path: # the folder
-    "A randomly initialised model of the family, its image processor and a BertTokenizerFast of `TINY_WORDS`, saved as a user's model folder is."
+    "A random model of the family, its image processor and a BertTokenizerFast of `TINY_WORDS`, saved as a user's are."
     import transformers as tf
     folder = Path(folder); folder.mkdir(parents=True, exist_ok=True)
     specials = ['[PAD]', '[UNK]', '[CLS]', '[SEP]', '[MASK]', '[DEC]']
     (folder / 'vocab.txt').write_text('\n'.join(specials + TINY_WORDS) + '\n')
-    small = dict(hidden_size=32, intermediate_size=64, num_hidden_layers=layers, num_attention_heads=2, initializer_range=0.5)
+    small = dict(hidden_size=32, intermediate_size=64, num_hidden_layers=layers, num_attention_heads=2,
+                 initializer_range=0.5)
     vision = dict(small, image_size=image_size, patch_size=patch_size)
-    text = dict(small, vocab_size=len(specials) + len(TINY_WORDS), pad_token_id=0, bos_token_id=5, eos_token_id=3, max_position_embeddings=72)
+    text = dict(small, vocab_size=len(specials) + len(TINY_WORDS), pad_token_id=0, bos_token_id=5, eos_token_id=3,
+                max_position_embeddings=72)
     square = {'height': image_size, 'width': image_size}
     torch.manual_seed(seed)
     if kind in ('hf-caption', 'hf-itm'):
-        cfg = tf.BlipConfig(vision_config=vision, text_config=dict(text, encoder_hidden_size=32, sep_token_id=3), image_text_hidden_size=16)
+        text = dict(text, encoder_hidden_size=32, sep_token_id=3)
+        cfg = tf.BlipConfig(vision_config=vision, text_config=text, image_text_hidden_size=16)
         model = (tf.BlipForConditionalGeneration if kind == 'hf-caption' else tf.BlipForImageTextRetrieval)(cfg)
         proc = tf.BlipImageProcessorPil(size=square)
     elif kind == 'hf-clip':
@@ -193,7 +201,7 @@ def _wide(t:torch.Tensor)->torch.Tensor:
 def squash(image:np.ndarray, # H×W×3 uint8 RGB
            size:int, # the model's square input side
           )->np.ndarray: # size×size×3 uint8
-    "The whole photo resized to the model's square input: area averaging when shrinking, bicubic when enlarging; no crop."
+    "The whole photo resized to the model's square input (area averaging to shrink, bicubic to enlarge); no crop."
     h, w = image.shape[:2]
     return cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA if size < min(h, w) else cv2.INTER_CUBIC)
 
@@ -203,9 +211,10 @@ def _cross_attention(prefix:str, text_config)->str:
     return f"{prefix}.encoder.layer.{min(6, max(text_config.num_hidden_layers - 2, 0))}.crossattention.self"
 
 def _image_tokens(scorer, px:torch.Tensor, n:int)->torch.Tensor:
-    "The vision model's output for the text side: n copies after `explained` (a vision layer), else the one image's tokens, where the gradient × attention graph starts, broadcast by the cross-attention to the n texts."
+    "The image's tokens for the text side: n copies after `explained`, else one, broadcast to the n texts."
     emb = scorer.model.vision_model(pixel_values=px).last_hidden_state
-    return emb.detach().requires_grad_(True) if scorer.layer.endswith('crossattention.self') else emb.expand(n, *emb.shape[1:])
+    if scorer.layer.endswith('crossattention.self'): return emb.detach().requires_grad_(True)  # (the attention's graph)
+    return emb.expand(n, *emb.shape[1:])
 
 class HFScorer:
     "The shared part of the transformers scorers: loading, device, explained layer, cache identity, batches, pickling."
@@ -216,8 +225,10 @@ class HFScorer:
                  device=None, # 'cpu', 'cuda', 'cuda:N' or 'auto' (None: CUDA when torch finds it)
                  batch_size:int=16, # expressions per forward and backward
                 ):
-        if not (isinstance(batch_size, int) and batch_size >= 1): raise ValueError(f"batch_size must be an integer ≥ 1, got {batch_size!r}")
-        self.source, self.device, self.batch_size, self._layer = model_source(model, self.kind), resolve_device(device), batch_size, layer
+        if not (isinstance(batch_size, int) and batch_size >= 1):
+            raise ValueError(f"batch_size must be an integer ≥ 1, got {batch_size!r}")
+        self.source, self.device = model_source(model, self.kind), resolve_device(device)
+        self.batch_size, self._layer = batch_size, layer
         self.digest = None
         self._load()
 
@@ -241,29 +252,34 @@ class HFScorer:
     def family_layer(self)->str: return self.default_layer
     def choices(self)->str: return ''  # the score's own settings, for the version
 
-    def __getstate__(self): return {k: v for k, v in self.__dict__.items() if k not in ('model', 'image_processor', 'tokenizer')}
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k not in ('model', 'image_processor', 'tokenizer')}
 
     def __setstate__(self, state):
         self.__dict__.update(state)
         want, self.digest = self.digest, None
         self._load()
-        if self.digest != want: raise RuntimeError(f"{self.kind}: the weights at {self.source!r} changed (digest {self.digest}, expected {want})")
+        if self.digest != want:
+            raise RuntimeError(f"{self.kind}: the weights at {self.source!r} changed (digest {self.digest}, not {want})")
 
     def __repr__(self): return f"{type(self).__name__}({self.source!r}, layer={self.layer!r}, device='{self.device}')"
 
-    def stored_shape(self, size:tuple)->tuple: return self.grid  # (what the heatmap cache checks an entry against: the patch grid, whatever the photo)
+    def stored_shape(self, size:tuple)->tuple: return self.grid  # (the cache checks entries: one patch grid, any photo)
 
     def pixels(self, image:np.ndarray)->torch.Tensor:
-        "1×3×S×S on the device: the photo squashed to the model's input, rescaled and normalised by its image processor."
-        x = self.image_processor(images=[squash(image, self.input_size)], do_resize=False, do_center_crop=False, return_tensors='pt')
-        return x['pixel_values'].to(self.device, next(self.model.parameters()).dtype)  # (a model loaded in half precision gets half pixels)
+        "1×3×S×S on the device: the photo squashed to the model's input, rescaled and normalised by its processor."
+        x = self.image_processor(images=[squash(image, self.input_size)], do_resize=False, do_center_crop=False,
+                                 return_tensors='pt')
+        dtype = next(self.model.parameters()).dtype  # (a model loaded in half precision gets half-precision pixels)
+        return x['pixel_values'].to(self.device, dtype)
 
     def text(self, expressions:list, prefix:str='', **kw)->dict:
         "The expressions tokenised as one padded batch on the device."
-        t = self.tokenizer([prefix + e for e in expressions], padding=kw.pop('padding', True), truncation=True, return_tensors='pt', **kw)
+        t = self.tokenizer([prefix + e for e in expressions], padding=kw.pop('padding', True), truncation=True,
+                           return_tensors='pt', **kw)
         return {k: t[k].to(self.device) for k in ('input_ids', 'attention_mask')}
 
-    def scores(self, px:torch.Tensor, expressions:list)->tuple: # (B differentiable scores, B×L text rows for `attention_cam`)
+    def scores(self, px:torch.Tensor, expressions:list)->tuple: # (B scores, B×L text rows for `attention_cam`)
         raise NotImplementedError
 
     def batch_cams(self, px:torch.Tensor, expressions:list)->torch.Tensor:
@@ -284,7 +300,8 @@ class HFScorer:
             )->np.ndarray: # B×h×w float32, one layer-resolution map per expression
         "Every expression's map, `batch_size` per forward and backward (the scorer interface's `cams`)."
         px, ex = self.pixels(load_image(image)), list(expressions)
-        return torch.cat([self.batch_cams(px, ex[i:i + self.batch_size]) for i in range(0, len(ex), self.batch_size)]).float().cpu().numpy()
+        out = [self.batch_cams(px, ex[i:i + self.batch_size]) for i in range(0, len(ex), self.batch_size)]
+        return torch.cat(out).float().cpu().numpy()
 
 # %% ../nbs/08_hf.ipynb #c52ae368
 class CaptionScorer(HFScorer):
@@ -308,12 +325,14 @@ class CaptionScorer(HFScorer):
         "Each next token's log-probability, teacher-forced, and which of them belong to the expression."
         t = self.text(expressions, self.prompt + ' ' if self.prompt else '')
         ids, att = t['input_ids'].clone(), t['attention_mask']
-        ids[:, 0] = self.model.config.text_config.bos_token_id  # the decoder starts from [DEC], as BLIP's `generate` does
+        ids[:, 0] = self.model.config.text_config.bos_token_id  # from [DEC], not [CLS], as BLIP's `generate` does
         emb = _image_tokens(self, px, len(ids))
-        logits = self.model.text_decoder(input_ids=ids, attention_mask=att, encoder_hidden_states=emb, return_logits=True)
+        logits = self.model.text_decoder(input_ids=ids, attention_mask=att, encoder_hidden_states=emb,
+                                         return_logits=True)
         lp = _wide(logits).log_softmax(-1).gather(-1, ids[:, 1:, None])[..., 0]
         keep = att[:, 1:].clone()
-        keep[:, :len(self.tokenizer(self.prompt)['input_ids']) - 2 if self.prompt else 0] = 0  # the prompt's tokens are given
+        given = len(self.tokenizer(self.prompt)['input_ids']) - 2 if self.prompt else 0
+        keep[:, :given] = 0  # the prompt's tokens are given
         keep[torch.arange(len(ids)), att.sum(1) - 2] = 0  # [SEP] is not scored
         return lp, keep
 
@@ -325,35 +344,37 @@ class CaptionScorer(HFScorer):
 
 # %% ../nbs/08_hf.ipynb #c28a44a3
 class MatchScorer(HFScorer):
-    "BLIP image–text matching (`BlipForImageTextRetrieval`): score = the ITM head's 'match' logit, as LAVIS's `compute_gradcam`."
+    "BLIP image–text matching (`BlipForImageTextRetrieval`): score = the ITM head's 'match' logit, as in LAVIS."
     kind, model_class = 'hf-itm', 'BlipForImageTextRetrieval'
     def family_layer(self)->str: return _cross_attention('text_encoder', self.model.config.text_config)
 
     def scores(self, px, expressions)->tuple:
         t = self.text(expressions)
         emb = _image_tokens(self, px, len(expressions))
-        h = self.model.text_encoder(input_ids=t['input_ids'], attention_mask=t['attention_mask'], encoder_hidden_states=emb,
-                                    encoder_attention_mask=torch.ones(emb.shape[:-1], dtype=torch.long, device=emb.device))
+        image_mask = torch.ones(emb.shape[:-1], dtype=torch.long, device=emb.device)
+        h = self.model.text_encoder(input_ids=t['input_ids'], attention_mask=t['attention_mask'],
+                                    encoder_hidden_states=emb, encoder_attention_mask=image_mask)
         return _wide(self.model.itm_head(h.last_hidden_state[:, 0]))[:, 1], inner_tokens(t['attention_mask'])
 
 # %% ../nbs/08_hf.ipynb #d965f5fc
 class ContrastiveScorer(HFScorer):
-    "CLIP-family dual encoders (`CLIPModel`, `SiglipModel`): score = cosine similarity of the image's and the expression's embeddings."
+    "CLIP-family dual encoders (`CLIPModel`, `SiglipModel`): score = cosine of the image and text embeddings."
     kind, model_class = 'hf-clip', 'AutoModel'
     FAMILIES = ('clip', 'siglip')
     def check_family(self):
         t = self.model.config.model_type
-        if t not in self.FAMILIES: raise ValueError(f"{self.kind}: {self.source!r} is a {t!r} model, not one of {', '.join(self.FAMILIES)}")
+        if t not in self.FAMILIES:
+            raise ValueError(f"{self.kind}: {self.source!r} is a {t!r} model, not one of {', '.join(self.FAMILIES)}")
 
     def scores(self, px, expressions)->tuple:
         siglip = self.model.config.model_type == 'siglip'
         t = self.text(expressions, **(dict(padding='max_length', max_length=64) if siglip else {}))
         img, txt = self.model.get_image_features(pixel_values=px), self.model.get_text_features(**t)
-        img, txt = getattr(img, 'pooler_output', img), getattr(txt, 'pooler_output', txt)  # (transformers 5 returns outputs)
+        img, txt = (getattr(v, 'pooler_output', v) for v in (img, txt))  # (transformers 5 returns model outputs)
         return (F.normalize(_wide(img), dim=-1) * F.normalize(_wide(txt), dim=-1)).sum(-1), t['attention_mask']
 
 # %% ../nbs/08_hf.ipynb #55567e95
-HF_SCORERS = {'hf-caption': CaptionScorer, 'hf-itm': MatchScorer, 'hf-clip': ContrastiveScorer}  # command-line prefix → scorer
+HF_SCORERS = {'hf-caption': CaptionScorer, 'hf-itm': MatchScorer, 'hf-clip': ContrastiveScorer}  # command-line kinds
 
 def hf_scorer(spec:str, # 'hf-caption:NAME_OR_PATH', 'hf-itm:…' or 'hf-clip:…'
               device=None, # 'cpu', 'cuda', 'cuda:N' or 'auto'
