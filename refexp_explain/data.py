@@ -9,14 +9,15 @@ from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Iterator, Sequence
 
+import cv2
 import numpy as np
 import pandas as pd
 from PIL import Image, ImageFile, ImageOps, UnidentifiedImageError
 
 # %% auto #0
-__all__ = ['DIFFICULTIES', 'ANNOTATIONS', 'MAX_PIXELS', 'DatasetError', 'ImageError', 'ImageInfo', 'Target', 'Sample',
-           'load_image', 'image_size', 'text_problem', 'Dataset', 'load_dataset', 'bundled_dataset_path',
-           'show_targets']
+__all__ = ['DIFFICULTIES', 'ANNOTATIONS', 'MAX_PIXELS', 'WORKING_SIDE', 'DatasetError', 'ImageError', 'ImageInfo', 'Target',
+           'Sample', 'load_image', 'image_size', 'working_size', 'working_image', 'to_original', 'text_problem',
+           'Dataset', 'load_dataset', 'bundled_dataset_path', 'show_targets']
 
 # %% ../nbs/00_data.ipynb #dde21f8a
 DIFFICULTIES = ('easy', 'medium', 'hard')  # the study's image difficulty levels, in order
@@ -143,6 +144,36 @@ def image_size(path:Path)->tuple:
         w, h = im.size
         if im.getexif().get(0x0112, 1) in (5, 6, 7, 8): w, h = h, w  # orientations that swap the axes
         return w, h
+
+# %% ../nbs/00_data.ipynb #d17d5bbb
+WORKING_SIDE = 1024  # the longest side, in pixels, of the image the method's stages run on (larger photos are reduced; see above)
+
+def working_size(width:int, height:int, # the photo's size in pixels
+                 max_side:int=WORKING_SIDE, # the working image's longer side is at most this
+                )->tuple: # (w, h) of the working image
+    "The size of a width×height photo's working image: reduced so that its longer side is `max_side`, or its own size if that is not longer."
+    if not (isinstance(max_side, (int, np.integer)) and not isinstance(max_side, bool) and max_side >= 1):
+        raise ValueError(f"max_side must be a positive integer, got {max_side!r}")
+    f = max_side / max(width, height)
+    if f >= 1: return int(width), int(height)
+    return max(1, round(width * f)), max(1, round(height * f))
+
+def working_image(image, # H×W×3 uint8 photo (anything `load_image` reads)
+                  max_side:int=WORKING_SIDE, # the working image's longer side is at most this
+                 )->tuple: # (working image h×w×3 uint8, scale (sx, sy) = (w / W, h / H))
+    "The photo reduced (OpenCV `INTER_AREA`) so that its longer side is at most `max_side`, and the scale of each axis; a photo not larger is returned itself, with scale (1.0, 1.0)."
+    img = load_image(image)
+    H, W = img.shape[:2]
+    w, h = working_size(W, H, max_side)
+    if (w, h) == (W, H): return img, (1.0, 1.0)
+    return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA), (w / W, h / H)
+
+def to_original(boxes, # boxes [x1, y1, x2, y2] in the working image's pixels
+                scale:tuple, # (sx, sy) of `working_image`
+               )->list: # the boxes in the photo's pixels, lists of floats
+    "Boxes found on the working image, in the original photo's pixels (x divided by sx, y by sy)."
+    sx, sy = (float(v) for v in scale)
+    return [[float(b[0]) / sx, float(b[1]) / sy, float(b[2]) / sx, float(b[3]) / sy] for b in boxes]
 
 # %% ../nbs/00_data.ipynb #e5d692d2
 def _problem(file, where, fld, msg): return f"{file}: {where}, field '{fld}': {msg}"
