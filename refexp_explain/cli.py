@@ -5,19 +5,20 @@
 # %% ../nbs/09_cli.ipynb #06fb8895
 from __future__ import annotations
 import argparse, json, os, signal, sys, tempfile, time, warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from fastcore.imports import IN_NOTEBOOK
 
-from .data import DatasetError, ImageError, bundled_dataset_path, load_dataset, load_image, text_problem
+from .data import DatasetError, ImageError, bundled_dataset_path, load_dataset, text_problem, working_image, to_original
 from .regions import Params
 from . import evaluation as ev
 
 # %% auto #0
 __all__ = ['PROG', 'SCORERS', 'FIGURE_SUFFIXES', 'load_plugins', 'method_name', 'parse_sets', 'params_from', 'scorer_from',
-           'results_folder', 'figure_path', 'cmd_evaluate', 'locate', 'cmd_locate', 'build_parser', 'Terminated',
-           'main']
+           'results_folder', 'figure_path', 'cmd_evaluate', 'Located', 'locate', 'cmd_locate', 'build_parser',
+           'Terminated', 'main']
 
 # %% ../nbs/09_cli.ipynb #d8c805ad
 PROG = 'refexp-explain'
@@ -141,22 +142,37 @@ def cmd_evaluate(args)->int:
     return 0
 
 # %% ../nbs/09_cli.ipynb #e807185e
+@dataclass(eq=False)
+class Located:
+    "What `locate` finds on one image: the stages, run on its working image, and the ranked boxes in the image's own pixels."
+    size:tuple  # (width, height) of the image as given
+    working:np.ndarray  # the h×w×3 image the heatmap and the stages ran on (`data.working_image`; the image itself when not larger than WORKING_SIDE)
+    scale:tuple  # (sx, sy) = (w / width, h / height): working pixels per image pixel
+    stages:object  # `clusters.Stages` of stages 2–3 on the working image (its boxes and masks in working pixels)
+    @property
+    def candidates(self)->list: return self.stages.candidates  # ranked, in working pixels
+    @property
+    def boxes(self)->list: # ranked [x1, y1, x2, y2] floats
+        "The ranked candidate boxes in the image's pixels."
+        return to_original([c.box for c in self.stages.candidates], self.scale)
+
 def locate(image, # image path or H×W×3 array
            expression:str, # the referring expression
            params:Params|None=None, # the method's constants
            cache=None, # a gradcam.HeatmapCache (default HeatmapCache()); False for none
            scorer=None, # the image–text model (default: `gradcam.default_scorer()`)
-          )->tuple: # (image array, `Stages` of stages 2–3, whose .candidates are ranked)
-    "The paper's method on one image and expression: the heatmap and every stage of the clustering."
+          )->Located:
+    "The paper's method on one image and expression: the heatmap and every stage of the clustering, run on the image's working image; the boxes in the image's pixels."
     from refexp_explain import gradcam
     from refexp_explain.clusters import run_stages
     if not isinstance(expression, str) or not expression.strip(): raise ValueError("the expression is empty")
     if text_problem(expression): raise ValueError(f"the expression {text_problem(expression)}")
     params = Params() if params is None else params
-    img = load_image(image)
+    work, scale = working_image(image)  # (reads a path; a photo not larger than WORKING_SIDE is its own working image)
+    size = (round(work.shape[1] / scale[0]), round(work.shape[0] / scale[1]))
     cache = None if cache is False else (gradcam.HeatmapCache() if cache is None else cache)
-    cam = gradcam.heatmap(img, expression.strip(), scorer=scorer, cache=cache)
-    return img, run_stages(cam, params, image=img)
+    cam = gradcam.heatmap(work, expression.strip(), scorer=scorer, cache=cache)
+    return Located(size, work, scale, run_stages(cam, params, image=work))
 
 def cmd_locate(args)->int:
     "Print the ranked candidate boxes as JSON and write the figure."
@@ -164,17 +180,18 @@ def cmd_locate(args)->int:
     if not Path(args.image).is_file(): raise FileNotFoundError(f"{args.image}: no such image file")
     if args.top < 1: raise ValueError(f"--top must be at least 1, got {args.top}")
     params, fig_path = params_from(args.set), figure_path(args.out)
-    img, st = locate(args.image, args.expression, params, cache=False if args.no_cache else None,
-                     scorer=scorer_from(args.scorer, args.device, args.layer))
-    cands = st.candidates[:args.top]
-    out = dict(image=str(args.image), expression=args.expression.strip(), width=int(img.shape[1]), height=int(img.shape[0]),
-               candidates=[dict(rank=i + 1, box=[round(float(v), 2) for v in c.box], activation=round(float(c.activation), 6),
-                                area=int(c.area)) for i, c in enumerate(cands)])
+    loc = locate(args.image, args.expression, params, cache=False if args.no_cache else None,
+                 scorer=scorer_from(args.scorer, args.device, args.layer))
+    st, (sx, sy) = loc.stages, loc.scale
+    out = dict(image=str(args.image), expression=args.expression.strip(), width=int(loc.size[0]), height=int(loc.size[1]),
+               working_size=[int(loc.working.shape[1]), int(loc.working.shape[0])],
+               candidates=[dict(rank=i + 1, box=[round(float(v), 2) for v in b], activation=round(float(c.activation), 6),
+                                area=int(round(c.area / (sx * sy)))) for i, (c, b) in enumerate(zip(st.candidates[:args.top], loc.boxes))])
     print(json.dumps(out, indent=1))
     if fig_path is not None:
         import matplotlib.pyplot as plt
         from refexp_explain.clusters import show_stages
-        axs = show_stages(st, image=img, top=args.top)
+        axs = show_stages(st, image=loc.working, top=args.top)
         fig = axs[0].figure
         fig.suptitle(f'"{args.expression.strip()}"', fontsize=9); fig.tight_layout()
         fmt = fig_path.suffix.lower().lstrip('.')

@@ -16,7 +16,7 @@ from scipy import stats
 from scipy.special import gammaln, logsumexp
 from tqdm.auto import tqdm
 
-from .data import DIFFICULTIES, Dataset, Sample, load_dataset, load_image
+from .data import DIFFICULTIES, Dataset, Sample, load_dataset, load_image, to_original, working_image
 from .regions import Params
 from joblib import Parallel, delayed, effective_n_jobs
 from .clusters import find_candidates, candidate_boxes
@@ -278,7 +278,7 @@ def bootstrap_ci(values, # per-expression values (0/1 hits, or differences), sha
 class Prediction:
     "What a method answers for one sample."
     boxes:list  # ranked candidate boxes [x1, y1, x2, y2], best first
-    heatmap:np.ndarray|None = None  # H×W map at the image's size, for the pointing game (None if the method has none)
+    heatmap:np.ndarray|None = None  # H×W map at the size of the image the method got (the working image), for the pointing game (None if the method has none)
 
 NEEDS = ('scorer', 'cache', 'parallel')  # what a method may ask `evaluate` to provide
 
@@ -554,14 +554,15 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
     with tqdm(total=sum(map(len, by_image.values())), desc=method, unit='expr', disable=not progress, leave=False) as bar, par:
         batches = _Batches(par, local)
         if 'parallel' in m.needs: ctx_run['parallel'] = batches
-        queue = []  # (image id, samples, predictions, seconds per sample in the method) awaiting their workers' answers
+        queue = []  # (image id, samples, predictions, working image's scale, seconds per sample in the method) awaiting their workers' answers
 
-        def score_one(iid, s, p, dt, answers)->dict|None:
-            "Append the record of one sample, waiting for its worker's answer if it has one; that record, or None without a worker."
+        def score_one(iid, s, p, scale, dt, answers)->dict|None:
+            "Append the record of one sample (its boxes mapped back to the photo's pixels), waiting for its worker's answer if it has one; that record, or None without a worker."
             pending = isinstance(p.boxes, _Pending)
             if pending:
                 while not hasattr(p.boxes, 'value'): next(answers)  # (they arrive in the order queued)
                 p = Prediction(p.boxes.value, p.heatmap)
+            if scale != (1.0, 1.0): p = Prediction(to_original(p.boxes, scale), p.heatmap)  # (the heatmap stays: `pointing` maps it onto the photo's size)
             records.append(dict(image=iid, target=s.target.id, sample=s.id, expression=s.expression, difficulty=s.difficulty,
                                 box=[float(v) for v in s.target.box], **score_prediction(p, s, k, threshold), seconds=dt))
             return records[-1] if pending else None
@@ -569,9 +570,9 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
         def score_queue():
             t, n, answers, waited = time.perf_counter(), len(batches), batches.results(), []
             with gradcam.torch_threads(None if local else 1):  # while workers run, this process's scoring (upsampling for the pointing game) takes one core, not all
-                for iid, samples, preds, dt in queue:
+                for iid, samples, preds, scale, dt in queue:
                     for s, p in zip(samples, preds):
-                        r = score_one(iid, s, p, dt, answers)
+                        r = score_one(iid, s, p, scale, dt, answers)
                         if r is not None: waited.append(r)
                     bar.update(len(samples))
                 for _ in answers: pass
@@ -582,9 +583,10 @@ def evaluate(dataset, # a Dataset, or the path of a dataset folder
         for iid, samples in by_image.items():
             if not samples: continue
             t0 = time.perf_counter()
-            preds = m.fn(ds.image(iid), samples, params, **ctx_run)
+            image, scale = working_image(ds.image(iid))  # (a photo not larger than WORKING_SIDE is its own, scale (1, 1))
+            preds = m.fn(image, samples, params, **ctx_run)
             if len(preds) != len(samples): raise RuntimeError(f"method {method!r} returned {len(preds)} predictions for the {len(samples)} samples of image {iid!r}")
-            queue.append((iid, samples, preds, (time.perf_counter() - t0) / len(samples)))
+            queue.append((iid, samples, preds, scale, (time.perf_counter() - t0) / len(samples)))
             if len(batches) >= batch or not len(batches): score_queue()
         score_queue()
     wall = time.perf_counter() - t_start

@@ -17,7 +17,7 @@ from joblib import Parallel, delayed, effective_n_jobs
 from tqdm.auto import tqdm
 from fastcore.meta import delegates
 
-from .data import DIFFICULTIES, Dataset, Sample, load_dataset, load_image
+from .data import DIFFICULTIES, Dataset, Sample, load_dataset, to_original, working_image, working_size
 from .regions import Params, FIELDS
 from .clusters import find_candidates, run_stages, Stages, cluster_labels
 from .evaluation import Prediction, score_prediction, summarise, outcome_labels, select_images, default_workers, cap_workers
@@ -35,13 +35,13 @@ __all__ = ['LABEL_FREE', 'STEP_FREE', 'RANK_COLOURS', 'Heatmaps', 'select_sample
 class Heatmaps:
     "The Grad-CAM maps of a dataset's samples in their stored form (`gradcam.heatmap_cells`), by sample id, read once from the heatmap cache."
     cells:dict  # sample id → h×w float32 stored map (the layer's CAM, or the scorer's refined map: 1/4 of the image for the default)
-    sizes:dict  # sample id → (H, W) of the sample's image
+    sizes:dict  # sample id → (h, w) of the map the stages run on: the sample's working image (`data.working_size`; the photo's own size unless larger than WORKING_SIDE)
     scorer:dict = field(default_factory=dict)  # name, version and input size of the scorer that made them
     hits:int = 0  # maps read from the cache
     misses:int = 0  # maps that had to be computed
 
     def cam(self, sample_id:str)->np.ndarray:
-        "The H×W float32 heatmap in [0, 1] of sample `sample_id`, at its image's size."
+        "The h×w float32 heatmap in [0, 1] of sample `sample_id`, at its working image's size (`sizes`)."
         if sample_id not in self.cells: raise KeyError(f"no heatmap for sample {sample_id!r} (cache_heatmaps covered {len(self.cells)} samples)")
         return gradcam.upsample_cam(self.cells[sample_id], self.sizes[sample_id])
     def __len__(self): return len(self.cells)
@@ -65,14 +65,14 @@ def _by_image(samples:list)->list:
 def _image_cells(path, exprs:list, scorer, cache_root):
     "Worker: the stored maps of one image's expressions (from the cache, computing what is missing), the cache's counts, and why it could not be written (or None)."
     cache = None if cache_root is None else gradcam.HeatmapCache(cache_root, warn=False)  # the caller's cache warns, once for all workers
-    cells = gradcam.heatmap_cells(load_image(path), exprs, scorer, cache)
+    cells = gradcam.heatmap_cells(working_image(path)[0], exprs, scorer, cache)
     if cache is None: return cells, 0, len(exprs), None  # (not `if cache`: an empty cache has len 0)
     return cells, cache.hits, cache.misses, cache.write_error
 
 def _cached_cells(path, exprs:list, scorer, cache)->list|None:
     "The stored maps of one image's expressions when the cache holds (valid entries of) all of them, read in this process; else None."
     s = scorer or gradcam.default_scorer()  # (its name, version and stored shape: no model is loaded)
-    img = load_image(path)
+    img = working_image(path)[0]  # (the image the maps are made from, so the cache keys are `evaluate`'s)
     dig, shape = gradcam.image_digest(img), gradcam.stored_shape(s, img.shape[:2])
     out = []
     for e in exprs:
@@ -80,6 +80,16 @@ def _cached_cells(path, exprs:list, scorer, cache)->list|None:
         if c is None: return None
         out.append(c)
     return out
+
+def _working_hw(s:Sample)->tuple:
+    "(h, w) of the working image of a sample's photo, from the dataset's declared size (no decoding)."
+    w, h = working_size(s.image.width, s.image.height)
+    return h, w
+
+def _photo_boxes(boxes:list, cam:np.ndarray, sample:Sample)->list:
+    "Boxes found on a heatmap at the working image's size, in the sample's photo's pixels."
+    scale = (cam.shape[1] / sample.image.width, cam.shape[0] / sample.image.height)
+    return [[float(v) for v in b] for b in boxes] if scale == (1.0, 1.0) else to_original(boxes, scale)
 
 def _scorer_info(scorer)->dict:
     s = scorer or gradcam.default_scorer()
@@ -113,7 +123,7 @@ def cache_heatmaps(dataset, # a Dataset or the path of a dataset folder
             if err is not None: cache.write_failed(err)  # one warning for all the workers' failed writes
     cells, sizes = {}, {}
     for j, g in enumerate(groups):
-        for s, c in zip(g, got[j]): cells[s.id], sizes[s.id] = np.asarray(c, np.float32), (s.image.height, s.image.width)
+        for s, c in zip(g, got[j]): cells[s.id], sizes[s.id] = np.asarray(c, np.float32), _working_hw(s)
     return Heatmaps(cells, sizes, _scorer_info(scorer), hits, misses)
 
 # %% ../nbs/05_sweep.ipynb #46a9bdb8
@@ -193,7 +203,7 @@ def staged(cam:np.ndarray, # H×W heatmap in [0, 1]
     return run_stages(cam, params, image, memoised, step)
 
 # %% ../nbs/05_sweep.ipynb #05322817
-def score_cam(cam:np.ndarray, # H×W heatmap in [0, 1] of the sample
+def score_cam(cam:np.ndarray, # h×w heatmap in [0, 1] of the sample, at its working image's size (`Heatmaps.cam`)
               sample:Sample, # the sample (its target box is the answer)
               params:Params, # the method's constants
               image:np.ndarray|None=None, # the photo, needed only when params.features == 'image'
@@ -204,7 +214,7 @@ def score_cam(cam:np.ndarray, # H×W heatmap in [0, 1] of the sample
              )->dict:
     "Stages 2–4 for one heatmap: ranked candidates, their S, the outcome (evaluation's rules) and their count."
     cands = staged(cam, params, image, memo, sample.id, steps).candidates
-    rec = score_prediction(Prediction([[float(v) for v in c.box] for c in cands]), sample, k, threshold)
+    rec = score_prediction(Prediction(_photo_boxes([c.box for c in cands], cam, sample)), sample, k, threshold)
     return dict(sample=sample.id, image=sample.image.id, difficulty=sample.difficulty, n_candidates=len(cands), **rec)
 
 # %% ../nbs/05_sweep.ipynb #ad53abf5
@@ -240,10 +250,10 @@ def one_at_a_time(ranges:dict, # parameter → values to try, the others kept at
 def _score_image(samples:list, cells:list, settings:list, k:int, threshold:float, shared:LabelMemo|None=None)->list:
     "Worker: every setting on every sample of one image (maps upsampled once, K-means shared between settings)."
     need_image = any(p.features == 'image' for p in settings)
-    image = load_image(samples[0].image.path) if need_image else None
+    image = working_image(samples[0].image.path)[0] if need_image else None
     out = []
     for s, c in zip(samples, cells):
-        cam = gradcam.upsample_cam(c, (s.image.height, s.image.width))
+        cam = gradcam.upsample_cam(c, _working_hw(s))
         memo = LabelMemo() if len(settings) > 1 else None  # this sample's K-means labels, shared by its settings
         for j, p in enumerate(settings):
             t0 = time.perf_counter()
@@ -497,12 +507,13 @@ class SampleView:
     scores:list  # S of each candidate against the target
     outcome:str  # '1st', '2nd', '3rd' or 'none'
     seconds:float = 0.0  # time the stages took
+    boxes:list = field(default_factory=list)  # the ranked candidates' boxes in the photo's pixels (the stages' are the working image's)
     @property
     def params(self)->Params: return self.stages.params
     @property
     def candidates(self)->list: return self.stages.candidates
 
-def sample_view(cam:np.ndarray, # H×W heatmap in [0, 1]
+def sample_view(cam:np.ndarray, # h×w heatmap in [0, 1] at the working image's size
                 sample:Sample, # the sample
                 params:Params, # the setting
                 image:np.ndarray|None=None, # the photo (needed for features='image')
@@ -512,8 +523,9 @@ def sample_view(cam:np.ndarray, # H×W heatmap in [0, 1]
     "Stages 2–4 for one sample, with the intermediate results the explorer draws."
     t0 = time.perf_counter()
     st = staged(cam, params, image, memo, sample.id)
-    rec = score_prediction(Prediction([[float(v) for v in c.box] for c in st.candidates]), sample, k, threshold)
-    return SampleView(sample, st, rec['scores'], rec['outcome'], time.perf_counter() - t0)
+    boxes = _photo_boxes([c.box for c in st.candidates], cam, sample)
+    rec = score_prediction(Prediction(boxes), sample, k, threshold)
+    return SampleView(sample, st, rec['scores'], rec['outcome'], time.perf_counter() - t0, boxes)
 
 # %% ../nbs/05_sweep.ipynb #5996309d
 RANK_COLOURS = ((40, 200, 40), (255, 150, 0), (230, 40, 230))  # RGB of the 1st, 2nd, 3rd boxes; the rest grey
@@ -535,7 +547,7 @@ def _label(img, text, org, colour):
     cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
 
 def render_sample(view:SampleView, # from `sample_view`
-                  image:np.ndarray, # the photo, H×W×3 uint8
+                  image:np.ndarray, # the working image of the photo (the stages' size), h×w×3 uint8
                   width:int=320, # width of each panel in pixels
                   max_boxes:int=5, # how many ranked boxes to draw
                  )->dict: # panel name → PNG bytes: 'heatmap', 'active', 'clusters', 'boxes'
@@ -562,7 +574,8 @@ def render_sample(view:SampleView, # from `sample_view`
                 ys, xs = np.nonzero(c.mask)
                 if len(xs): _label(img, str(i + 1), (int(xs.mean() * s) - 4, int(ys.mean() * s) + 5), (255, 255, 255))
         if name == 'boxes':
-            t = [int(round(v * s)) for v in view.sample.target.box]
+            f = (image.shape[1] / view.sample.image.width, image.shape[0] / view.sample.image.height)  # the target is in the photo's pixels
+            t = [int(round(v * s * f[j % 2])) for j, v in enumerate(view.sample.target.box)]
             cv2.rectangle(img, (t[0], t[1]), (t[2] - 1, t[3] - 1), (255, 255, 255), 2)
             for i, (c, S) in reversed(list(enumerate(zip(view.candidates[:max_boxes], view.scores)))):
                 col = RANK_COLOURS[i] if i < len(RANK_COLOURS) else (160, 160, 160)
@@ -575,8 +588,8 @@ def render_sample(view:SampleView, # from `sample_view`
 def sample_html(view:SampleView)->str:
     "The candidates of a sample view as an HTML table, with the outcome (for the explorer)."
     s = view.sample
-    rows = ''.join(f"<tr><td>{i + 1}</td><td>{', '.join(f'{v:g}' for v in c.box)}</td><td>{c.activation:.3f}</td><td>{c.area}</td>"
-                   f"<td>{S:+.3f}</td><td>{'✓' if S > 0 else ''}</td></tr>" for i, (c, S) in enumerate(zip(view.candidates, view.scores)))
+    rows = ''.join(f"<tr><td>{i + 1}</td><td>{', '.join(f'{v:g}' for v in b)}</td><td>{c.activation:.3f}</td><td>{c.area}</td>"
+                   f"<td>{S:+.3f}</td><td>{'✓' if S > 0 else ''}</td></tr>" for i, (c, b, S) in enumerate(zip(view.candidates, view.boxes, view.scores)))
     return (f"<div class='refexp-sample-summary' data-candidates='{len(view.candidates)}' data-outcome='{view.outcome}'>"
             f"<b>{html.escape(s.image.id)}</b> ({s.difficulty}) — “{html.escape(s.expression)}” — target {html.escape(s.target.label)} "
             f"{list(s.target.box)}<br>K = {view.stages.k}, <b><span class='refexp-ncand'>{len(view.candidates)}</span> candidates</b>, "
@@ -744,9 +757,9 @@ class Explorer(widgets.VBox):
 
     # --- the two views (run in the workers' threads)
     def image(self, image_id:str)->np.ndarray:
-        "The decoded photo (the last few are kept)."
+        "The decoded photo's working image, the size the stages run at (the last few are kept)."
         if image_id not in self._images:
-            self._images[image_id] = self.ds.image(image_id)
+            self._images[image_id] = working_image(self.ds.image(image_id))[0]
             while len(self._images) > 8: self._images.popitem(last=False)
         return self._images[image_id]
 

@@ -1,7 +1,7 @@
 "Tests of the refexp-explain command line: help, the evaluate and locate commands, and one-line errors for bad input."
 import json, os, subprocess, sys
 from pathlib import Path
-import pytest
+import numpy as np, pytest
 from refexp_explain.cli import main, parse_sets, params_from
 from refexp_explain.evaluation import load_results
 from refexp_explain.regions import Params
@@ -201,3 +201,55 @@ def test_jobs_capped(capsys, tmp_path, monkeypatch):
     assert code == 0, err
     assert json.loads((tmp_path / 'res' / 'results.json').read_text())['method']['workers'] == 1
     assert '--jobs' in run(capsys, ['evaluate', '--help'])[1] and 'never more than the CPUs or the images' in ' '.join(run(capsys, ['evaluate', '--help'])[1].split())
+
+# --- large photos run at their working image (#20 item 3) -------------------------------------------------------------
+
+def _square_photo(h, w):
+    "A flat light-grey photo with a red square in its right half."
+    img = np.full((h, w, 3), 235, np.uint8)
+    y, x, side = h // 3, w * 3 // 5, min(h, w) // 5
+    img[y:y + side, x:x + side] = (220, 30, 30)
+    return img
+
+def test_locate_large_photo_runs_at_the_working_size(tmp_path):
+    "The Python function: the stages run on a map of side ≤ WORKING_SIDE, and the boxes are those of the working image in the photo's pixels."
+    from refexp_explain.cli import locate
+    from refexp_explain.clusters import run_stages
+    from refexp_explain.data import WORKING_SIDE, working_image
+    from refexp_explain import gradcam
+    img = _square_photo(3000, 4000)
+    cache = gradcam.HeatmapCache(tmp_path / 'cache')
+    loc = locate(img, 'the red square', cache=cache)
+    assert loc.size == (4000, 3000) and loc.stages.cam.shape == loc.working.shape[:2] == (768, 1024)
+    assert max(loc.stages.cam.shape) <= WORKING_SIDE and loc.scale == (0.256, 0.256)
+    work, scale = working_image(img)
+    cam = gradcam.heatmap(work, 'the red square', cache=cache)  # the entry locate stored: keyed by the working image
+    assert cache.hits == 1
+    st = run_stages(cam, Params(), image=work)
+    assert loc.candidates and [c.box for c in loc.candidates] == [c.box for c in st.candidates]
+    assert np.allclose(loc.boxes, [[v / 0.256 for v in c.box] for c in st.candidates], rtol=0, atol=1e-9)
+    for x1, y1, x2, y2 in loc.boxes: assert 0 <= x1 < x2 <= 4000 and 0 <= y1 < y2 <= 3000
+
+def test_locate_cli_large_flat_png(capsys, tmp_path, monkeypatch):
+    "The command on the 7900×7900 flat PNG of #20: JSON boxes in the photo's pixels, the stages at 1024×1024."
+    from PIL import Image
+    from refexp_explain.clusters import run_stages
+    from refexp_explain.data import WORKING_SIDE, working_image
+    from refexp_explain import gradcam
+    monkeypatch.setenv('REFEXP_CACHE', str(tmp_path / 'cache'))
+    png, fig = tmp_path / 'flat.png', tmp_path / 'fig.png'
+    Image.fromarray(_square_photo(7900, 7900)).save(png)
+    code, out, err = run(capsys, ['locate', str(png), 'the red square', '--out', str(fig), '--top', '3'])
+    assert code == 0, err
+    res = json.loads(out)
+    assert (res['width'], res['height']) == (7900, 7900) and res['working_size'] == [1024, 1024] and max(res['working_size']) <= WORKING_SIDE
+    work, scale = working_image(png)
+    cache = gradcam.HeatmapCache(tmp_path / 'cache')
+    st = run_stages(gradcam.heatmap(work, 'the red square', cache=cache), Params(), image=work)
+    assert cache.hits == 1 and res['candidates']
+    want = [[round(v / s, 2) for v, s in zip(c.box, scale * 2)] for c in st.candidates[:3]]
+    assert [c['box'] for c in res['candidates']] == want
+    for c in res['candidates']:
+        x1, y1, x2, y2 = c['box']
+        assert 0 <= x1 < x2 <= 7900 and 0 <= y1 < y2 <= 7900
+    assert fig.stat().st_size > 1000

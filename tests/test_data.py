@@ -198,3 +198,25 @@ def test_lone_surrogate_expression_refused(ds_copy):
     assert len(p) == 2 and f"targets[2] (id '{raw['targets'][2]['id']}'), field 'expressions[1]'" in p[0] and '\\ud83d' in p[0] and 'UTF-8' in p[0]
     assert "field 'label'" in p[1] and '\\xff' in p[1]
     str(e.value).encode('utf-8')  # the message itself can be printed
+
+# --- the working image (#20 item 3) ------------------------------------------------------------------------------------
+
+def test_working_image_bounds_the_side_and_maps_boxes_back():
+    from refexp_explain.data import WORKING_SIDE, working_image, working_size, to_original
+    big = np.zeros((3000, 4000, 3), np.uint8); big[1000:1600, 2400:3000] = (220, 30, 30)
+    w, s = working_image(big)
+    assert w.shape == (768, 1024, 3) and max(w.shape[:2]) == WORKING_SIDE and s == (0.256, 0.256)
+    assert np.array_equal(working_image(big)[0], w)  # the same photo, the same working image
+    assert (w[1300 * 768 // 3000, 2700 * 1024 // 4000] == (220, 30, 30)).all()  # INTER_AREA: the square where it was
+    assert np.allclose(to_original([[614.4, 256, 768, 409.6]], s), [[2400, 1000, 3000, 1600]], rtol=0, atol=1e-9)
+    w2, s2 = working_image(np.zeros((3000, 4001, 3), np.uint8))  # rounded size: each axis its own factor
+    assert w2.shape == (768, 1024, 3) and np.allclose(to_original([[0, 0, 1024, 768]], s2), [[0, 0, 4001, 3000]], rtol=0, atol=1e-9)
+    assert working_size(7900, 7900) == (1024, 1024) and working_size(10, 5000, 100) == (1, 100)
+    small = np.zeros((683, 1024, 3), np.uint8)
+    assert working_image(small)[0] is small and working_image(small)[1] == (1.0, 1.0)
+    with pytest.raises(ValueError, match='max_side'): working_size(10, 10, 0)
+
+def test_every_bundled_photo_is_its_own_working_image():
+    from refexp_explain.data import working_size
+    ds = load_dataset(DATA)
+    assert all(working_size(i.width, i.height) == (i.width, i.height) for i in ds.images.values())
