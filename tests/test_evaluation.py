@@ -422,3 +422,45 @@ def test_small_work_runs_without_workers(ds, tmp_path):
     assert workers_for(-1, 10 * TASKS_PER_WORKER) == min(os.cpu_count(), 10) and workers_for(None, 10_000) == 1
     r = evaluate(ds, 'gradcam', images=2, cache=HeatmapCache(tmp_path / 'cache'), progress=False, n_jobs=2)
     assert r.method['workers'] == 1 and len(r.records) < TASKS_PER_WORKER
+
+# --- large photos run at their working image (#20 item 3) -------------------------------------------------------------
+
+def _large_dataset(folder):
+    "A dataset of one 4000×3000 flat photo with a red 600×600 square, the target."
+    from PIL import Image
+    img = np.full((3000, 4000, 3), 235, np.uint8); img[1000:1600, 2400:3000] = (220, 30, 30)
+    folder.mkdir(parents=True, exist_ok=True); Image.fromarray(img).save(folder / 'large.png')
+    (folder / 'annotations.json').write_text(json.dumps(dict(name='large', images=[dict(id='large', file='large.png', width=4000, height=3000, difficulty='easy')],
+        targets=[dict(id='large/0', image='large', box=[2400, 1000, 3000, 1600], label='square', expressions=['the red square', 'the square on the right'])])))
+    return load_dataset(folder)
+
+def test_evaluate_large_photo_in_original_pixels(tmp_path):
+    "The method runs on the 1024×768 working image; the records (and results.json) hold the boxes in the photo's pixels, with the S and IoU of the working image."
+    from refexp_explain.data import WORKING_SIDE, working_image, to_original
+    from refexp_explain.clusters import run_stages
+    from refexp_explain import gradcam
+    ds = _large_dataset(tmp_path / 'ds')
+    seen = []
+    def probe(image, samples, params, **ctx):
+        seen.append(image.shape); return [Prediction([[0, 0, image.shape[1], image.shape[0]]]) for _ in samples]
+    register_method('probe', probe)
+    try: r = evaluate(ds, 'probe', progress=False).records[0]
+    finally: METHODS.pop('probe')
+    assert seen == [(768, 1024, 3)] and np.allclose(r['candidates'], [[0, 0, 4000, 3000]], rtol=0, atol=1e-9)
+    cache = gradcam.HeatmapCache(tmp_path / 'cache')
+    res = evaluate(ds, 'gradcam', cache=cache, progress=False, n_jobs=1)
+    work, scale = working_image(ds.image('large'))
+    assert max(work.shape[:2]) <= WORKING_SIDE and scale == (0.256, 0.256)
+    target_w = [v * 0.256 for v in (2400, 1000, 3000, 1600)]
+    for rec, cam in zip(res.records, gradcam.heatmaps(work, [s.expression for s in ds], cache=cache)):  # the entries evaluate stored
+        boxes_w = [[float(v) for v in c.box] for c in run_stages(cam, Params(), image=work).candidates]
+        assert boxes_w and np.allclose(rec['candidates'], to_original(boxes_w, scale), rtol=0, atol=1e-9)
+        assert np.allclose(rec['scores'], np.atleast_1d(diou(boxes_w, target_w)), atol=1e-9)
+        assert np.allclose(rec['ious'], np.atleast_1d(iou(boxes_w, target_w)), atol=1e-9)
+        assert rec['pointing'] == pointing(cam, target_w)
+        for x1, y1, x2, y2 in rec['candidates']: assert 0 <= x1 < x2 <= 4000 and 0 <= y1 < y2 <= 3000
+    assert cache.hits == len(ds)
+    save_results(res, tmp_path / 'out', dataset=ds)
+    assert load_results(tmp_path / 'out').records == json.loads(json.dumps(ev._plain(res.records)))
+    csv = pd.read_csv(tmp_path / 'out' / 'records.csv')
+    assert [json.loads(c) for c in csv['candidates']] == [r['candidates'] for r in res.records]

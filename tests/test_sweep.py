@@ -264,3 +264,23 @@ def test_cache_heatmaps_on_an_unwritable_cache_warns_once_for_all_workers(tmp_pa
     assert [type(x.message) for x in w] == [gradcam.CacheWriteWarning] and cache.write_error
     assert len(hm) == len(select_samples(ds, images)) and hm.misses == len(hm)
     assert not list(tmp_path.rglob('*.tmp'))
+
+def test_sweep_on_a_large_photo_is_evaluate_on_its_working_image(tmp_path):
+    "cache_heatmaps keeps the working image's maps (its size in `sizes`), and the sweep's records at Params() are evaluate's: boxes in the photo's pixels."
+    import json
+    from PIL import Image
+    from refexp_explain.evaluation import evaluate
+    img = np.full((3000, 4000, 3), 235, np.uint8); img[1000:1600, 2400:3000] = (220, 30, 30)
+    Image.fromarray(img).save(tmp_path / 'large.png')
+    (tmp_path / 'annotations.json').write_text(json.dumps(dict(name='large', images=[dict(id='large', file='large.png', width=4000, height=3000, difficulty='easy')],
+        targets=[dict(id='large/0', image='large', box=[2400, 1000, 3000, 1600], label='square', expressions=['the red square'])])))
+    ds, cache = load_dataset(tmp_path), gradcam.HeatmapCache(tmp_path / 'cache')
+    hm = cache_heatmaps(ds, cache=cache, progress=False)
+    assert list(hm.sizes.values()) == [(768, 1024)] and hm.cam('large/0#0').shape == (768, 1024)
+    rec = sweep_records(ds, [{}], heatmaps=hm, n_jobs=1, progress=False).iloc[0]
+    ev = evaluate(ds, 'gradcam', cache=cache, progress=False, n_jobs=1).records[0]
+    assert cache.hits == 1 and rec['candidates'] == ev['candidates'] and rec['scores'] == ev['scores'] and rec['outcome'] == ev['outcome']
+    for x1, y1, x2, y2 in rec['candidates']: assert 0 <= x1 < x2 <= 4000 and 0 <= y1 < y2 <= 3000
+    v = sample_view(hm.cam('large/0#0'), select_samples(ds)[0], Params())
+    assert v.boxes == ev['candidates'] and v.scores == ev['scores']
+    assert set(render_sample(v, np.zeros((768, 1024, 3), np.uint8))) == {'heatmap', 'active', 'clusters', 'boxes'}
