@@ -11,15 +11,16 @@ import numpy as np
 import cv2
 from numba import njit
 
-from .regions import Params, ActiveRegions, check_cam, heatmap_colours, active_regions, warm_mask, components
+from .regions import Params, FIELDS, reads, ActiveRegions, check_cam, heatmap_colours, active_regions, warm_mask, components
 
 # %% auto #0
-__all__ = ['blur', 'cluster_mask', 'feature_colours', 'xy_scale', 'features', 'kmeans_literal', 'uniform_choice', 'random_pixels',
-           'GridKMeans', 'kmeans_exact', 'best_run', 'kmeans_reduced', 'cluster_labels', 'background_of', 'Candidate',
-           'activation_map', 'candidates_from_labels', 'Stages', 'run_stages', 'find_candidates', 'candidate_boxes',
-           'show_candidates', 'cluster_image', 'show_stages']
+__all__ = ['STEPS', 'blur', 'cluster_mask', 'feature_colours', 'xy_scale', 'features', 'kmeans_literal', 'uniform_choice',
+           'random_pixels', 'GridKMeans', 'kmeans_exact', 'best_run', 'kmeans_reduced', 'cluster_labels',
+           'background_of', 'Candidate', 'activation_map', 'candidates_from_labels', 'step_fields', 'Stages',
+           'run_stages', 'find_candidates', 'candidate_boxes', 'show_candidates', 'cluster_image', 'show_stages']
 
 # %% ../nbs/03_clusters.ipynb #d14995de
+@reads('kernel', 'sigma')
 def blur(H:np.ndarray, # H×W×3 float32 colour-mapped heatmap (or any image)
          params:Params=Params(), # uses kernel, sigma
         )->np.ndarray: # H_g, same shape, float32
@@ -27,12 +28,14 @@ def blur(H:np.ndarray, # H×W×3 float32 colour-mapped heatmap (or any image)
     k = params.kernel
     return cv2.GaussianBlur(np.ascontiguousarray(H, np.float32), (k, k), params.sigma, borderType=cv2.BORDER_REFLECT_101)
 
+@reads('t_m')
 def cluster_mask(H_g:np.ndarray, # blurred heatmap, H×W×3
                  params:Params=Params(), # uses t_m
                 )->np.ndarray: # bool H×W: the pixels that get a feature vector
     "Pixels of H_g with r > t_m or g > t_m."
     return warm_mask(H_g, params.t_m)
 
+@reads('features', blur)
 def feature_colours(H_g:np.ndarray, # blurred heatmap, H×W×3 float32
                     params:Params=Params(), # uses features, kernel, sigma
                     image:np.ndarray|None=None, # H×W×3 uint8 photo, needed for features='image'
@@ -44,6 +47,7 @@ def feature_colours(H_g:np.ndarray, # blurred heatmap, H×W×3 float32
     if img.shape != H_g.shape: raise ValueError(f"image: shape {img.shape} differs from the heatmap's {H_g.shape}")
     return blur(img.astype(np.float32) / 255, params)
 
+@reads('scaling', 'xy_weight')
 def xy_scale(shape:tuple, # (H, W)
              params:Params=Params(), # uses scaling, xy_weight
             )->tuple: # (sx, sy): x feature = column·sx, y feature = row·sy
@@ -53,6 +57,7 @@ def xy_scale(shape:tuple, # (H, W)
     else: sx = sy = 1 / max(max(h, w) - 1, 1)
     return sx * params.xy_weight, sy * params.xy_weight
 
+@reads(xy_scale)
 def features(colours:np.ndarray, # H×W×3 feature colours
              mask:np.ndarray, # bool H×W, the clustered pixels
              params:Params=Params(),
@@ -66,6 +71,7 @@ def features(colours:np.ndarray, # H×W×3 feature colours
     return W
 
 # %% ../nbs/03_clusters.ipynb #737897f2
+@reads('init', 'n_init', 'max_iter', 'tol', 'seed', 'algorithm')
 def kmeans_literal(W:np.ndarray, # H×W×5 feature image
                    k:int, # number of clusters
                    params:Params=Params(), # uses init, n_init, max_iter, tol, seed, algorithm
@@ -633,6 +639,7 @@ class GridKMeans:
         return X, wt
 
 # %% ../nbs/03_clusters.ipynb #783dd4b0
+@reads('init', 'n_init', 'max_iter', 'tol', 'seed', xy_scale)
 def kmeans_exact(colours:np.ndarray, # H×W×3 feature colours
                  mask:np.ndarray, # bool H×W, the clustered pixels
                  k:int, # number of clusters
@@ -690,6 +697,7 @@ def best_run(G:GridKMeans, # the grid the runs were fitted on
     return best, best_labels
 
 # %% ../nbs/03_clusters.ipynb #f2822d06
+@reads('reduced_side', 'n_init', 'max_iter', 'tol', 'seed', cluster_mask, xy_scale, kmeans_exact)
 def kmeans_reduced(colours:np.ndarray, # H×W×3 feature colours
                    mask:np.ndarray, # bool H×W, the clustered pixels
                    H_g:np.ndarray, # H×W×3 blurred heatmap (its shrunk copy selects the small grid's pixels)
@@ -709,6 +717,7 @@ def kmeans_reduced(colours:np.ndarray, # H×W×3 feature colours
     return GridKMeans(colours, mask, *xy_scale(mask.shape, params)).labels(c[best])
 
 # %% ../nbs/03_clusters.ipynb #f4cb422e
+@reads('path', kmeans_literal, features, kmeans_reduced, kmeans_exact)
 def cluster_labels(colours:np.ndarray, # H×W×3 feature colours
                    mask:np.ndarray, # bool H×W, the clustered pixels
                    k:int, # number of clusters (lowered to the number of distinct vectors if larger)
@@ -759,6 +768,7 @@ class Candidate:
         for k, v in d.items(): setattr(self, k, v)
     def __repr__(self): return f"Candidate(box={self.box}, activation={self.activation:.3f}, area={self.area}, cluster={self.cluster})"
 
+@reads('w_r', 'w_g')
 def activation_map(H:np.ndarray, # H×W×3 colour-mapped heatmap
                    params:Params=Params(), # uses w_r, w_g
                   )->np.ndarray: # float H×W
@@ -838,6 +848,7 @@ def _label_parts(labels, # int32 h×w cluster labels
             if y >= y2[q]: y2[q] = y + 1
     return P, cl, area, x1, y1, x2, y2, act
 
+@reads('min_area', 'connectivity', 'w_r', 'w_g', 'background_candidate')
 def candidates_from_labels(labels:np.ndarray, # int H×W cluster labels
                            H:np.ndarray, # H×W×3 colour-mapped heatmap (activation is measured here)
                            params:Params=Params(), # uses min_area, connectivity, w_r, w_g, background_candidate
@@ -862,6 +873,26 @@ def candidates_from_labels(labels:np.ndarray, # int H×W cluster labels
     out.sort(key=lambda d: (-round(d.activation, 12), -d.area, d.box[1], d.box[0]))
     return out
 
+# %% ../nbs/03_clusters.ipynb #b474b149
+STEPS = {  # the steps of `run_stages`, in order: the function that computes each, and the steps whose results it takes
+    'H': (heatmap_colours, ()),
+    'regions': (active_regions, ('H',)),
+    'H_g': (blur, ('H',)),
+    'mask': (cluster_mask, ('H_g',)),
+    'colours': (feature_colours, ('H_g',)),  # (and the photo)
+    'labels': (cluster_labels, ('colours', 'mask', 'H_g')),  # and K, a number from 'regions' (the memo keys K itself)
+    'candidates': (candidates_from_labels, ('labels', 'H', 'mask', 'regions')),
+}
+
+@lru_cache(maxsize=None)
+def step_fields(name:str, # a step of `run_stages` (a key of `STEPS`)
+               )->tuple: # field names, in the order of `Params`
+    "The `Params` fields a step's result depends on: those its function reads and those of the steps it takes."
+    if name not in STEPS: raise ValueError(f"unknown step {name!r}; the steps of run_stages: {list(STEPS)}")
+    fn, inputs = STEPS[name]
+    deps = set(fn.reads).union(*(step_fields(i) for i in inputs))
+    return tuple(f for f in FIELDS if f in deps)
+
 # %% ../nbs/03_clusters.ipynb #d93c0df7
 @dataclass(eq=False)
 class Stages:
@@ -881,6 +912,7 @@ class Stages:
 
 def _compute(name:str, fn): return fn()
 
+@reads(*(fn for fn, _ in STEPS.values()))
 def run_stages(cam:np.ndarray, # float H×W Grad-CAM heatmap in [0, 1]
                params:Params=Params(),
                image:np.ndarray|None=None, # H×W×3 uint8 photo (only for features='image')
@@ -900,6 +932,7 @@ def run_stages(cam:np.ndarray, # float H×W Grad-CAM heatmap in [0, 1]
     cands = candidates_from_labels(labels, H, params, bg) if regions.k else []
     return Stages(params, np.asarray(cam, np.float32), H, regions, H_g, mask, colours, labels, bg, cands)
 
+@reads(run_stages)
 def find_candidates(cam:np.ndarray, # float H×W Grad-CAM heatmap in [0, 1] (at the image's size)
                     params:Params=Params(), # the method's constants (`Params()` = the paper's)
                     image:np.ndarray|None=None, # H×W×3 uint8 photo, only needed for features='image'
@@ -907,6 +940,7 @@ def find_candidates(cam:np.ndarray, # float H×W Grad-CAM heatmap in [0, 1] (at 
     "Ranked candidate regions of a heatmap (stages 2 and 3 of Algorithm 1)."
     return run_stages(cam, params, image).candidates
 
+@reads(find_candidates)
 def candidate_boxes(cam:np.ndarray, # float H×W heatmap in [0, 1], or a stored map of cells (`gradcam.heatmap_cells`) with `size`
                     params:Params, # stages 2–3 constants
                     image:np.ndarray|None=None, # the photo (only read when params.features == 'image')

@@ -6,15 +6,15 @@
 from __future__ import annotations
 import dataclasses, json, math
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import cv2
 from numba import njit
 
 # %% auto #0
-__all__ = ['CHOICES', 'FIELDS', 'PRESETS', 'RANGES', 'Params', 'check_cam', 'heatmap_colours', 'warm_mask', 'ActiveRegions',
-           'components', 'active_regions', 'num_clusters']
+__all__ = ['CHOICES', 'FIELDS', 'PRESETS', 'RANGES', 'Params', 'reads', 'ReadLog', 'check_cam', 'heatmap_colours', 'warm_mask',
+           'ActiveRegions', 'components', 'active_regions', 'num_clusters']
 
 # %% ../nbs/02_regions.ipynb #e3877c81
 CHOICES = {  # allowed values of the fields with a fixed set (colormap: the names of gradcam.COLORMAPS)
@@ -152,6 +152,32 @@ def _check(name:str, v:Any)->Any:
     if not lo <= v <= hi: raise bad(f"must lie in [{lo}, {hi}] (the range that can run: see RANGES)")
     return v
 
+# %% ../nbs/02_regions.ipynb #82244298
+def reads(*names)->Callable: # field names of `Params`, or functions declared with `@reads` (their fields are included)
+    "Decorator: declare the `Params` fields a function reads (stored as `fn.reads`, a frozenset; the function is unchanged)."
+    def declare(fn:Callable)->Callable:
+        out = set()
+        for n in names:
+            if callable(n):
+                if not isinstance(getattr(n, 'reads', None), frozenset):
+                    raise ValueError(f"@reads of {fn.__name__}: {n.__name__} declares no fields (decorate it with @reads first)")
+                out |= n.reads
+            elif n in FIELDS: out.add(n)
+            else: raise ValueError(f"@reads of {fn.__name__}: unknown parameter {n!r}; known: {list(FIELDS)}")
+        fn.reads = frozenset(out)
+        return fn
+    return declare
+
+class ReadLog:
+    "A stand-in for a `Params` that records the fields read (in `read`) and refuses every other attribute: the tests run stages on it."
+    def __init__(self, params:Params): # the setting whose values the reads return
+        self._params, self.read = params, set()
+    def __getattr__(self, name:str): # (called only for names the instance lacks: the fields, and anything else a stage tries)
+        if name not in FIELDS: raise AttributeError(f"ReadLog: {name!r} is not a field of Params; a stage reads its parameters by field")
+        self.read.add(name)
+        return getattr(self._params, name)
+    def __repr__(self): return f"ReadLog({sorted(self.read)})"
+
 # %% ../nbs/02_regions.ipynb #b3666fd0
 def check_cam(cam:np.ndarray, # H×W heatmap, expected in [0, 1]
               name:str='cam', # how to call it in error messages
@@ -168,6 +194,7 @@ def check_cam(cam:np.ndarray, # H×W heatmap, expected in [0, 1]
     if lo < 0 or hi > 1: raise ValueError(f"{name}: values outside [0, 1] (min {lo:g}, max {hi:g})")
     return a
 
+@reads('colormap')
 def heatmap_colours(cam:np.ndarray, # H×W heatmap in [0, 1]
                     params:Params=Params(), # uses `colormap`
                    )->np.ndarray: # H: H×W×3 float32 RGB in [0, 1]
@@ -220,6 +247,7 @@ def components(mask:np.ndarray, # bool H×W
     stats = stats[1:].copy(); stats[:, cv2.CC_STAT_LEFT] += x0; stats[:, cv2.CC_STAT_TOP] += y0
     return labels, stats
 
+@reads('t_h', 'min_area', 'connectivity', 'k_background')
 def active_regions(H:np.ndarray, # the colour-mapped heatmap, H×W×3 RGB in [0, 1]
                    params:Params=Params(), # uses t_h, min_area, connectivity, k_background
                   )->ActiveRegions:
@@ -230,6 +258,7 @@ def active_regions(H:np.ndarray, # the colour-mapped heatmap, H×W×3 RGB in [0,
     kept = np.flatnonzero(areas >= params.min_area) + 1
     return ActiveRegions(U, labels, areas, kept, len(kept) + int(params.k_background))
 
+@reads(active_regions)
 def num_clusters(H:np.ndarray, # the colour-mapped heatmap, H×W×3 RGB in [0, 1]
                  params:Params=Params(),
                 )->int: # K

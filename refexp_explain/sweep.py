@@ -19,16 +19,16 @@ from fastcore.meta import delegates
 
 from .data import DIFFICULTIES, Dataset, Sample, load_dataset, load_image
 from .regions import Params, FIELDS
-from .clusters import find_candidates, run_stages, Stages, cluster_labels
+from .clusters import find_candidates, run_stages, Stages, cluster_labels, step_fields
 from .evaluation import Prediction, score_prediction, summarise, outcome_labels, select_images, default_workers
 from . import gradcam
 
 # %% auto #0
-__all__ = ['LABEL_FREE', 'STEP_FREE', 'RANK_COLOURS', 'Heatmaps', 'select_samples', 'cache_heatmaps', 'labels_key', 'step_key',
-           'LabelMemo', 'staged', 'score_cam', 'grid_settings', 'one_at_a_time', 'summary_rows', 'sweep_records',
-           'summarise_sweep', 'sweep', 'sensitivity', 'plot_sensitivity', 'plot_map', 'odd_kernel', 'tie_weights',
-           'LatestOnly', 'SampleView', 'sample_view', 'render_sample', 'sample_html', 'dataset_table', 'outcome_bars',
-           'table_html', 'Explorer', 'explore']
+__all__ = ['RANK_COLOURS', 'Heatmaps', 'select_samples', 'cache_heatmaps', 'labels_key', 'step_key', 'LabelMemo', 'staged',
+           'score_cam', 'grid_settings', 'one_at_a_time', 'summary_rows', 'sweep_records', 'summarise_sweep', 'sweep',
+           'sensitivity', 'plot_sensitivity', 'plot_map', 'odd_kernel', 'tie_weights', 'LatestOnly', 'SampleView',
+           'sample_view', 'render_sample', 'sample_html', 'dataset_table', 'outcome_bars', 'table_html', 'Explorer',
+           'explore']
 
 # %% ../nbs/05_sweep.ipynb #fc3838b0
 @dataclass
@@ -94,28 +94,17 @@ def cache_heatmaps(dataset, # a Dataset or the path of a dataset folder
     return Heatmaps(cells, sizes, _scorer_info(scorer), hits, misses)
 
 # %% ../nbs/05_sweep.ipynb #46a9bdb8
-LABEL_FREE = ('t_h', 'min_area', 'connectivity', 'k_background', 'w_r', 'w_g', 'background_candidate')  # fields K-means does not see (t_h, min_area only via K)
-_KMEANS = ('max_iter', 'init', 'n_init', 'tol', 'seed', 'scaling', 'xy_weight', 'path', 'reduced_side', 'algorithm')
-_H_FREE = LABEL_FREE + _KMEANS + ('t_m', 'kernel', 'sigma', 'features')  # the colour map reads `colormap` only
-STEP_FREE = {  # per step of `run_stages`: the fields it does not read (any other field, a new one included, is part of its key)
-    'H': _H_FREE,
-    'regions': tuple(f for f in _H_FREE if f not in ('t_h', 'min_area', 'connectivity', 'k_background')),
-    'H_g': tuple(f for f in _H_FREE if f not in ('kernel', 'sigma')),
-    'mask': tuple(f for f in _H_FREE if f not in ('kernel', 'sigma', 't_m')),
-    'colours': tuple(f for f in _H_FREE if f not in ('kernel', 'sigma', 'features')),
-}
-
 def labels_key(params:Params, # the setting
                k:int, # K, from stage 2
               )->tuple:
-    "What K-means depends on: K and every field of `params` except `LABEL_FREE`."
-    return (int(k),) + tuple((f, v) for f, v in params.to_dict().items() if f not in LABEL_FREE)
+    "What K-means depends on: K and the fields that its step and the steps before it read (`clusters.step_fields('labels')`)."
+    return (int(k),) + tuple((f, getattr(params, f)) for f in step_fields('labels'))
 
 def step_key(params:Params, # the setting
-             name:str, # a step of `run_stages` (a key of `STEP_FREE`)
+             name:str, # a step of `run_stages` (a key of `clusters.STEPS`)
             )->tuple:
-    "What a step of stages 2–3 depends on: every field of `params` except the step's `STEP_FREE`."
-    return (name,) + tuple((f, v) for f, v in params.to_dict().items() if f not in STEP_FREE[name])
+    "What a step of stages 2–3 depends on: the fields that it and the steps before it read (`clusters.step_fields`)."
+    return (name,) + tuple((f, getattr(params, f)) for f in step_fields(name))
 
 def _nbytes(v)->int:
     "Memory of a step's result (its arrays)."

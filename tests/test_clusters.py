@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 from sklearn.cluster import KMeans
 
-from refexp_explain.regions import Params
+from refexp_explain.regions import Params, FIELDS, ActiveRegions
 from refexp_explain.clusters import (Candidate, GridKMeans, find_candidates, run_stages, features, xy_scale, cluster_labels,
-                                     kmeans_exact, kmeans_literal, candidates_from_labels, background_of)
+                                     kmeans_exact, kmeans_literal, candidates_from_labels, background_of, STEPS, step_fields)
 from refexp_explain.regions import components
 from refexp_explain.clusters import _farthest
 
@@ -333,3 +333,37 @@ def test_params_range_ends_run():
         st = run_stages(cam, Params().replace(**ch))
         assert st.k >= 1 and all(np.isfinite(c.activation) for c in st.candidates), ch
     assert base.candidates
+
+
+OTHER = dict(  # per field of Params, two valid values: a test changes a field to the one its base does not have
+    t_h=(0.5, 0.9), t_m=(0.3, 0.5), min_area=(20, 150), kernel=(5, 11), sigma=(0.0, 1.5), w_r=(0.2, 0.7), w_g=(0.3, 0.9),
+    max_iter=(5, 300), init=('random', 'k-means++'), n_init=(2, 3), tol=(1e-4, 0.1), seed=(0, 3), colormap=('gradcam', 'mpl_jet'),
+    connectivity=(4, 8), k_background=(True, False), features=('heatmap', 'image'), background_candidate=(False, True),
+    scaling=('unit', 'isotropic'), xy_weight=(1.0, 3.0), path=('exact', 'literal'), reduced_side=(16, 256), algorithm=('lloyd', 'elkan'))
+
+
+def _same_result(a, b)->bool:
+    "Two results of one step of run_stages are equal (arrays exactly; ActiveRegions field by field)."
+    if isinstance(a, ActiveRegions):
+        return a.k == b.k and all(np.array_equal(getattr(a, f), getattr(b, f)) for f in ('mask', 'labels', 'areas', 'kept'))
+    return np.array_equal(a, b)
+
+
+@pytest.mark.parametrize('base', [Params(n_init=2), Params(n_init=2, features='image', path='reduced', reduced_side=64)])
+def test_fields_outside_a_steps_key_leave_its_result_unchanged(base):
+    "The memo's rule: changing a field that `step_fields(step)` leaves out gives that step the same result (K-means: at the same K)."
+    assert set(OTHER) == set(FIELDS)  # a new field needs its values here
+    photo = np.random.default_rng(1).integers(0, 256, TOUCH.shape + (3,), dtype=np.uint8)
+    ref = run_stages(TOUCH, base, photo)
+    for f, vals in OTHER.items():
+        st = run_stages(TOUCH, base.replace(**{f: next(v for v in vals if v != getattr(base, f))}), photo)
+        for name in STEPS:
+            if f in step_fields(name) or (name == 'labels' and st.k != ref.k): continue
+            assert _same_result(getattr(st, name), getattr(ref, name)), f"{f} changes step {name!r}, but is not in its step_fields"
+
+
+def test_step_fields_follow_the_steps_back():
+    assert step_fields('H') == ('colormap',) and step_fields('H_g') == ('kernel', 'sigma', 'colormap')
+    assert set(step_fields('mask')) == set(step_fields('H_g')) | {'t_m'} <= set(step_fields('labels'))
+    assert not {'t_h', 'min_area', 'w_r', 'w_g', 'connectivity', 'k_background', 'background_candidate'} & set(step_fields('labels'))
+    with pytest.raises(ValueError, match="unknown step 'blur'"): step_fields('blur')
