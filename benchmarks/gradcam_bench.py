@@ -18,7 +18,8 @@ import numpy as np
 import torch
 
 from refexp_explain.data import DIFFICULTIES, bundled_dataset_path, load_dataset
-from refexp_explain.gradcam import ConceptScorer, Design, gradcam_cells, heatmaps, upsample_cam
+from refexp_explain.gradcam import gradcam_cells, heatmaps, upsample_cam
+from refexp_explain.concept import ConceptScorer, Design
 
 BASE = Design(query='whole', synonyms=False, concepts=False, colour=0.0, location=0.0)
 DESIGNS = {  # name → Design; each row adds one idea to the one above unless said otherwise (the notebook's section 7)
