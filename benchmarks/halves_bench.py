@@ -1,0 +1,39 @@
+"""Evaluate methods on data/refexp-real (or DATASET) and print hit@1, hit@3, pointing and IoU >= 0.5 per half of a split.
+
+The split file (e.g. ../shared/data/refexp-real/splits.json) lists image ids under 'tune' and 'report': rules are chosen
+on 'tune' only, and 'report' is printed beside it. The gradcam method uses the heatmap cache of $REFEXP_CACHE.
+
+Usage: python benchmarks/halves_bench.py --splits FILE [--methods detector,gradcam] [--json OUT.json] [DATASET]
+"""
+import argparse, json
+from pathlib import Path
+
+COLS = ['n', 'hit@1', 'hit@3', 'pointing', 'iou@0.5']
+
+def halves(res, splits:dict)->dict:
+    "Summary figures of a `Results` for each half of `splits` and overall."
+    from refexp_explain.evaluation import summarise
+    out = {h: summarise([r for r in res.records if r['image'] in ids], res.k)['all'] for h, ids in splits.items()}
+    out['all'] = res.summary['all']
+    return out
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('dataset', nargs='?', default=None, help='dataset folder (default: the bundled refexp-real)')
+    ap.add_argument('--splits', required=True, help="JSON file of image-id lists under 'tune' and 'report'")
+    ap.add_argument('--methods', default='detector', help='comma-separated evaluation methods (default: detector)')
+    ap.add_argument('--json', default=None, help='also write the figures here')
+    a = ap.parse_args(argv)
+    import pandas as pd
+    from refexp_explain.data import load_dataset, bundled_dataset_path
+    from refexp_explain.evaluation import evaluate
+    if 'detector' in a.methods: import refexp_explain.baseline  # registers the method
+    ds = load_dataset(a.dataset or bundled_dataset_path())
+    splits = {k: set(v) for k, v in json.loads(Path(a.splits).read_text()).items() if isinstance(v, list)}
+    figs = {m: halves(evaluate(ds, m, progress=False), splits) for m in a.methods.split(',')}
+    for m, f in figs.items():
+        print(f"\n{m} on {ds.name}, by half of {a.splits}:")
+        print(pd.DataFrame(f).T[COLS].to_string(float_format=lambda v: f"{v:.3f}"))
+    if a.json: Path(a.json).write_text(json.dumps(figs, indent=1, default=str))
+
+if __name__ == '__main__': main()
