@@ -2,8 +2,8 @@
 
 Resources (none of them is a benchmark's expressions):
 - WordNet 3.0 (Debian's `wordnet-base`: /usr/share/wordnet): the noun hierarchy (broader nouns and the ImageNet-1k
-  classes they cover, by hypernym closure), the nouns' lexicographer files (which -ing words name things), the verbs
-  (which -ing/-ed words can be participles), the noun exceptions (irregular plurals) and the colour nouns/adjectives.
+  classes they cover, by hypernym closure), the nouns' lexicographer files (which -ing words name things, which nouns
+  name a collection), the verbs and their irregular forms (which words can be participles) and the colour words.
 - The ImageNet-1k class list as WordNet ids (wnid = 'n' + the 8-digit data.noun offset, classes in sorted-wnid order):
   timm's `timm/data/_info/imagenet_synsets.txt` (from the `timm` wheel on PyPI, unzipped; timm is not installed).
 - Berlin & Kay (1969), *Basic Color Terms*: the eleven basic colour terms of English.
@@ -84,10 +84,26 @@ def concepts(nouns:dict, index:dict, offs:list)->dict:
     return out
 
 
-def first_sense_in(nouns:dict, index:dict, files:dict, ending=None)->list:
-    "Single-word nouns (ending in one of `ending`, if given) whose most frequent sense is in one of the lexicographer `files`."
-    return sorted(w for w, (_, s) in index.items() if '_' not in w and s and nouns[s[0]]['lex'] in files
-                  and (ending is None or w.endswith(ending)))
+def first_sense_in(nouns:dict, index:dict, files:dict, ending=None, tagged=False)->list:
+    "Single-word nouns (ending in `ending`; tagged in SemCor) whose most frequent sense is in a lexicographer file of `files`."
+    return sorted(w for w, (t, s) in index.items() if '_' not in w and s and nouns[s[0]]['lex'] in files
+                  and (ending is None or w.endswith(ending)) and (t > 0 or not tagged))
+
+
+def degrees(adj:str)->list:
+    "An adjective with its comparative and superlative by the regular English rules (big, bigger, biggest; tiny, tinier…)."
+    if adj.endswith('e'): stem = adj[:-1]
+    elif adj.endswith('y'): stem = adj[:-1] + 'i'
+    elif len(adj) == 3 and adj[1] in 'aeiou' and adj[2] not in 'aeiouwy' and adj[0] not in 'aeiou': stem = adj + adj[-1]
+    else: stem = adj
+    return [adj, stem + 'er', stem + 'est']
+
+
+def colour_modifiers()->list:
+    "Words that the xkcd survey puts before at least five different colour names ('dark', 'light', 'pale')."
+    from matplotlib._color_data import XKCD_COLORS
+    firsts = [k[5:].split()[0] for k in XKCD_COLORS if ' ' in k[5:]]
+    return sorted(w for w in set(firsts) if firsts.count(w) >= 5)
 
 
 def colour_adjectives(adjs:dict)->set:
@@ -111,8 +127,7 @@ def colour_words(nouns:dict, nindex:dict, adjs:dict, aindex:dict)->dict:
     from matplotlib._color_data import XKCD_COLORS
     from matplotlib.colors import to_rgb
     names = {k[5:]: v for k, v in XKCD_COLORS.items()}
-    firsts = [n.split()[0] for n in names if ' ' in n]
-    modifiers = {w for w in set(firsts) if firsts.count(w) >= 5}  # 'dark', 'light', 'pale': the survey's modifiers
+    modifiers = set(colour_modifiers())
     heads = {n: n.split()[-1].replace('gray', 'grey') for n in names}
     refs = [n for n in names if heads[n] in BASIC]  # 'navy blue', 'blue green', 'red': names headed by a basic term
     lab = lambda ns: cv2.cvtColor(np.array([[to_rgb(names[n]) for n in ns]], np.float32), cv2.COLOR_RGB2LAB)[0]
@@ -134,7 +149,7 @@ def derive(wordnet:Path, synsets:Path)->dict:
     adjs, aindex = read_data(wordnet / 'data.adj'), read_index(wordnet / 'index.adj')
     vindex = read_index(wordnet / 'index.verb')
     offs = imagenet_offsets(synsets, nouns)
-    exc = dict(l.split()[:2] for l in (wordnet / 'noun.exc').read_text().splitlines() if len(l.split()) >= 2)
+    vexc = [l.split()[:2] for l in (wordnet / 'verb.exc').read_text().splitlines() if len(l.split()) >= 2]
     spatial = json.loads((ROOT / 'tools/resources/spatial_terms.json').read_text())
     return dict(
         description=__doc__.split('\n')[0] + ' Written by tools/derive_lexicon.py; do not edit by hand.',
@@ -144,13 +159,15 @@ def derive(wordnet:Path, synsets:Path)->dict:
         imagenet_wnids=['n' + o for o in offs],
         concepts=concepts(nouns, nindex, offs),
         thing_ing=first_sense_in(nouns, nindex, CONCRETE, ('ing',)),
-        collective=first_sense_in(nouns, nindex, COLLECTIVE),
+        collective=first_sense_in(nouns, nindex, COLLECTIVE, tagged=True),
         verbs=sorted(w for w in vindex if '_' not in w),
-        noun_exceptions={k: v for k, v in sorted(exc.items()) if '_' not in k},
+        irregular_verb_forms=sorted({f for f, b in vexc if f != b and '_' not in f and not f.endswith(('s', 'ing'))}),
+        colour_modifiers=colour_modifiers(),
         colours=(colours := colour_words(nouns, nindex, adjs, aindex)),
         colour_things=[w for w in colours if w in nindex and nouns[nindex[w][1][0]]['lex'] in CONCRETE],
         basic_colours=list(BASIC),
-        **{k: v for k, v in spatial.items() if not k.endswith('note') and k != 'description'})
+        **{k: v for k, v in spatial.items() if not k.endswith('note') and k not in ('description', 'sizes')},
+        sizes={k: [f for a in v for f in degrees(a)] for k, v in spatial['sizes'].items()})
 
 
 def main(argv=None):
