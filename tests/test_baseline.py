@@ -67,20 +67,23 @@ def test_missing_package_says_what_to_install(dog):
 def test_bad_image_is_named():
     with pytest.raises(ValueError, match='H×W×3 uint8'): bl.detect(np.zeros((10, 10)))
 
-def test_parse_expression():
-    p = bl.parse_expression('the big white vehicle next to the small trash bin')
-    assert (p.head, p.colours, p.locations, p.relations) == ('vehicle', ('white',), ('big',), (('near', 'bin', ()),))
-    p = bl.parse_expression('the grey spotted horse on the far right')
-    assert (p.head, p.colours, p.locations, p.relations) == ('horse', ('grey',), ('right',), ())
-    assert bl.parse_expression('the vehicle across the road behind the red bike').relations[-1] == ('behind', 'bike', ('red',))
-    assert bl.parse_expression('pile of magazines under the sliding door').head == 'magazines'
-    assert bl.parse_expression('the left one of the two black pillows').head == 'pillows'
-    assert bl.parse_expression('the rightmost one').head == ''
-    assert bl.parse_expression('the white pillow right next to the grass').locations == ()
+def test_reads_with_the_language_module():
+    from refexp_explain import language
+    assert bl.parse is language.parse and bl.sentence_encoder is language.sentence_encoder  # one reader, one encoder
+    assert not hasattr(bl, 'parse_expression') and not hasattr(bl, 'COLOUR_WORDS') and not hasattr(bl, 'CUT_WORDS')
+    p = bl.parse('the big white vehicle next to the small trash bin')
+    assert (p.noun, p.colours, p.locations + p.sizes, p.relations) == ('vehicle', ('white',), ('big',), (('near', 'bin', ()),))
+    p = bl.parse('the grey spotted horse on the far right')
+    assert (p.noun, p.colours, p.locations, p.relations) == ('horse', ('grey',), ('right',), ())
+    assert bl.parse('the vehicle across the road behind the red bike').relations[-1] == ('behind', 'bike', ('red',))
+    assert bl.parse('pile of magazines under the sliding door').noun == 'magazines'
+    assert bl.parse('the left one of the two black pillows').noun == 'pillows'
+    assert bl.parse('the rightmost one').noun == ''
+    assert bl.parse('the white pillow right next to the grass').locations == ()
 
 def test_colour_names():
     sw = np.array([[[255, 0, 0], [0, 0, 255], [255, 255, 255], [0, 0, 0], [128, 128, 128], [120, 70, 20], [255, 165, 0], [0, 160, 0], [255, 182, 193], [240, 230, 20], [128, 0, 160]]], np.uint8)
-    assert [bl.COLOURS[i] for i in bl.colour_names(sw)[0]] == ['red', 'blue', 'white', 'black', 'grey', 'brown', 'orange', 'green', 'pink', 'yellow', 'purple']
+    assert [bl.PIXEL_COLOURS[i] for i in bl.colour_names(sw)[0]] == ['red', 'blue', 'white', 'black', 'grey', 'brown', 'orange', 'green', 'pink', 'yellow', 'purple']
 
 def test_attribute_picks_the_coloured_box():
     im = np.zeros((100, 200, 3), np.uint8); im[:, :100] = (220, 20, 20); im[:, 100:] = (20, 40, 220)
