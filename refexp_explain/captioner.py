@@ -69,7 +69,7 @@ class Vocab:
         if bad: raise ValueError(f"{source}: field 'words': not single lower-case tokens: {bad[:5]!r}")
         return cls(d['words'])
 
-# %% ../nbs/07_captioner.ipynb #c4a1a278
+# %% ../nbs/07_captioner.ipynb #818f5d92
 def build_vocab(texts:Sequence[str], # training captions
                 min_count:int=5, # keep words seen at least this often
                )->Vocab:
@@ -138,7 +138,7 @@ def preprocess(images:Sequence, # H×W×3 uint8 RGB arrays (or anything `load_im
     arr = [cv2.resize(load_image(im), (size, size), interpolation=cv2.INTER_AREA) for im in images]
     return (torch.from_numpy(np.stack(arr)).permute(0, 3, 1, 2).float() - MEAN_RGB) / STDDEV_RGB
 
-# %% ../nbs/07_captioner.ipynb #9852428c
+# %% ../nbs/07_captioner.ipynb #16f874da
 @torch.no_grad()
 def conv_features(images:Sequence, # H×W×3 uint8 RGB images
                   size:int=224, # input side in pixels
@@ -262,7 +262,7 @@ def _pad(seqs:Sequence[list], value:int=0)->torch.Tensor:
     n = max(map(len, seqs))
     return torch.tensor([list(s) + [value] * (n - len(s)) for s in seqs], dtype=torch.long)
 
-# %% ../nbs/07_captioner.ipynb #7f226cb4
+# %% ../nbs/07_captioner.ipynb #e1638c88
 class Captioner:
     "A NeuralTalk2-style captioner used as a Grad-CAM scorer (frozen EfficientNet-Lite0 + trained head)."
     def __init__(self, head:CaptionHead, # the trained head
@@ -365,7 +365,7 @@ def save_checkpoint(folder, # output folder (created)
     torch.save(sd, folder / 'model.pt')
     return folder
 
-# %% ../nbs/07_captioner.ipynb #5382ba5f
+# %% ../nbs/07_captioner.ipynb #cf9b2bea
 def _read_json(p:Path):
     "The JSON content of file `p`; errors name it."
     if not p.is_file(): raise FileNotFoundError(f"{p}: missing")
@@ -443,7 +443,7 @@ def read_coco_captions(path, # a COCO-format captions JSON file
     if probs: raise ValueError(f"{len(probs)} problem(s) in the caption file:\n  " + '\n  '.join(probs[:20]))
     return [(files[k], caps[k]) for k in files if caps[k]]
 
-# %% ../nbs/07_captioner.ipynb #c24612f1
+# %% ../nbs/07_captioner.ipynb #825c4840
 def _counterfactual_images(path:Path, raw:dict, root:Path, without:dict, probs:list):
     "Fill `without` (image id → {object index: path of the image without it}) from the counterfactual records."
     captioned = {a['image_id'] for a in raw['annotations']}
@@ -493,7 +493,7 @@ def encode_images(paths:Sequence, # image files (or arrays)
            for i in tqdm(range(0, len(paths), batch_size), desc='encoding images', disable=not progress, leave=False)]
     return torch.cat(out) if out else torch.zeros(0, 1280, size // 32, size // 32, dtype=torch.half)
 
-# %% ../nbs/07_captioner.ipynb #de8beb70
+# %% ../nbs/07_captioner.ipynb #48339503
 def _contrast_pairs(info, offset:int=0):
     """Per caption (in `_pairs`' order): None, or (index of its image without the target, [indices of the image
     without each other object]), into the list of counterfactual paths also returned."""
@@ -517,7 +517,7 @@ def _pairs(items, vocab, max_len):
             out.append((i, [st] + ids, ids + [en]))
     return out
 
-# %% ../nbs/07_captioner.ipynb #cd14575f
+# %% ../nbs/07_captioner.ipynb #3540eb5f
 def _bucketed(order:np.ndarray, pairs, batch_size:int, window:int)->np.ndarray:
     "`order` with captions of similar length together within each window of `window` batches."
     w = batch_size * window
@@ -537,7 +537,7 @@ def _batches(pairs, batch_size, rng=None, window:int=32):
         yield (torch.tensor([s[0] for s in sel]), _pad([s[1] for s in sel]), _pad([s[2] for s in sel]),
                order[b:b + batch_size])
 
-# %% ../nbs/07_captioner.ipynb #ac841fb9
+# %% ../nbs/07_captioner.ipynb #828a2b3f
 def _ce(logits, tout):
     "(cross-entropy summed over the words, number of words): PAD ignored."
     loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), tout.reshape(-1), ignore_index=0, reduction='sum')
@@ -553,7 +553,7 @@ def _words_score(logits, tout, end):
     lp = F.log_softmax(logits, -1).gather(-1, tout[..., None])[..., 0]
     return (lp * ((tout > 0) & (tout != end))).sum(1)
 
-# %% ../nbs/07_captioner.ipynb #d8228fd3
+# %% ../nbs/07_captioner.ipynb #0bb8f47c
 def _contrast_loss(head, feats, batch, cpairs, rng, margin, end, device):
     """(language-model loss sum, words, contrastive loss mean or None) of one batch: one forward pass over its images
     and the counterfactuals of its expressions (`feats`: every map, the counterfactuals' included)."""
@@ -608,7 +608,7 @@ def train_captioner(captions, # COCO-format captions JSON (training)
     t_start = time.perf_counter()
     with torch_threads(num_threads): return _fit(**{k: v for k, v in locals().items() if k != 'num_threads'})
 
-# %% ../nbs/07_captioner.ipynb #f4fa8160
+# %% ../nbs/07_captioner.ipynb #6cdfe221
 def _training_data(captions, image_root, val_captions, val_fraction, seed, contrast)->tuple:
     "(training items, their counterfactual info, validation items): a held-out share if no `val_captions`."
     items = read_coco_captions(captions, image_root)
@@ -645,7 +645,7 @@ def _training_maps(out:Path, paths:list, cfg:CaptionerConfig, device, progress:b
         (out / 'features.json').write_text(json.dumps(key))
     return maps
 
-# %% ../nbs/07_captioner.ipynb #b8765eb3
+# %% ../nbs/07_captioner.ipynb #6d693d93
 @dataclass
 class _Fit:
     "The fixed inputs of the training epochs."
@@ -700,7 +700,7 @@ def _epoch(f:_Fit, epoch:int, epochs:int, seed:int, batch_size:int, progress:boo
     if f.contrast > 0: rec['contrast_loss'] = ctot / max(cn, 1)
     return rec
 
-# %% ../nbs/07_captioner.ipynb #50a3ff5e
+# %% ../nbs/07_captioner.ipynb #b78eacf5
 def _save_epoch(out:Path, f:_Fit, history:list, best:float)->float:
     "Keep the model if the last epoch is the best so far; save the training state and history. The best val loss."
     rec = history[-1]
@@ -727,7 +727,7 @@ def _epoch_line(rec:dict)->str:
     return (f"epoch {rec['epoch']}: train loss {rec['train_loss']:.3f}{c}, val loss {rec['val_loss']:.3f} "
             f"({rec['seconds']:.0f} s)")
 
-# %% ../nbs/07_captioner.ipynb #8b0f3d40
+# %% ../nbs/07_captioner.ipynb #7384d2dc
 def _fit(captions, out_dir, image_root, val_captions, val_fraction, epochs, batch_size, lr, weight_decay, min_count,
          seed, resume, device, progress, time_limit, cache_features, contrast, margin, config, t_start):
     "`train_captioner`'s run, its arguments checked."
