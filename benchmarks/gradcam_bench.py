@@ -64,8 +64,8 @@ def hit(h, box):
     x1, y1, x2, y2 = box
     return bool(x1 <= x < x2 and y1 <= y < y2)
 
-def pointing(ds, designs, size, feats=None, backbone='lite0'):
-    "Pointing-game hit rates by difficulty for each design; the image features are shared by all designs."
+def pointing(ds, designs, size, feats=None, backbone='lite0', on_row=None):
+    "Pointing-game hit rates by difficulty for each design (`on_row(res)` after each); the image features are shared by all designs."
     by_image = defaultdict(list)
     for s in ds: by_image[s.image.id].append(s)
     res = {}
@@ -85,6 +85,7 @@ def pointing(ds, designs, size, feats=None, backbone='lite0'):
                      'n': len(allh), 'design': dict(d.__dict__), 'text': 'label' if name in LABEL_AS_TEXT else 'expression'}
         r = res[name]
         print(f"{name:52s} overall {100*r['overall']:5.1f} %  easy {100*r['easy']:5.1f}  medium {100*r['medium']:5.1f}  hard {100*r['hard']:5.1f}  (n={r['n']})", flush=True)
+        if on_row: on_row(res)
     return res
 
 def speed(ds, design, size, repeats=1, backbone='lite0'):
@@ -119,13 +120,16 @@ def main(argv=None):
     print(f"{ds!r}; EfficientNet-{a.backbone.capitalize()}, input {a.size} px; {a.threads} threads")
     designs = {'all': DESIGNS, 'variants': VARIANTS}.get(a.designs, {'default (Design())': Design()})
     out = {'settings': {'dataset': ds.name, 'n': len(ds), 'size': a.size, 'backbone': a.backbone, 'threads': a.threads,
-                        'designs': a.designs, 'heatmap': 'raw Grad-CAM cells upsampled (no segment pooling)'}}
-    if not a.no_pointing: out['pointing'] = pointing(ds, designs, a.size, feats={}, backbone=a.backbone)
+                        'designs': a.designs, 'planned': list(designs), 'heatmap': 'raw Grad-CAM cells upsampled (no segment pooling)'}}
+    def save(res=None):  # after each design, so an interrupted run keeps the designs it measured
+        if res is not None: out['pointing'] = res
+        if a.json: open(a.json, 'w').write(json.dumps(out, indent=1, ensure_ascii=False))
+    if not a.no_pointing: out['pointing'] = pointing(ds, designs, a.size, feats={}, backbone=a.backbone, on_row=save)
     if not a.no_speed:
         med, mean = speed(ds, Design(), a.size, backbone=a.backbone)
         out['speed'] = {'median_s': med, 'mean_s': mean}
         print(f"speed (default design, {a.size} px, {a.threads} threads): median {med:.3f} s, mean {mean:.3f} s per (image, expression)")
-    if a.json: open(a.json, 'w').write(json.dumps(out, indent=1))
+    save()
     return 0
 
 if __name__ == '__main__': sys.exit(main())
