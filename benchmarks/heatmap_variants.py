@@ -4,7 +4,7 @@ IoU >= 0.5, the pointing game, and how many of the expressions have *any* candid
 ranking can exceed). The variants:
 
 - `segments` (with --segments; about 6–8 minutes, most of it segmenting): the raw map pooled over the image's
-  segments (`gradcam.refine_cam`, stored at 1/4 as the default is), Felzenszwalb–Huttenlocher at several
+  segments (`concept.refine_cam`, stored at 1/4 as the default is), Felzenszwalb–Huttenlocher at several
   scales and mixes α, their average over scales, and SLIC superpixels; and the default (scale 300, α 0.5)
   against the raw maps on each half of a fixed split of the images (by an MD5 of the image id);
 
@@ -40,7 +40,7 @@ def main(argv=None):
     ap.add_argument('--zoom', action='store_true', help='also the zoomed second Grad-CAM (slow: new heatmaps of every crop)')
     ap.add_argument('--json', default=None, help='also write the figures to this JSON file (after each variant)')
     a = ap.parse_args(argv)
-    from refexp_explain import gradcam
+    from refexp_explain import gradcam, concept
     from refexp_explain.data import load_dataset, bundled_dataset_path
     from refexp_explain.regions import Params
     from refexp_explain.clusters import candidate_boxes
@@ -48,7 +48,7 @@ def main(argv=None):
     from refexp_explain.sweep import cache_heatmaps
     ds = load_dataset(a.dataset or bundled_dataset_path())
     samples, P = list(ds.samples()), Params()
-    raw = gradcam.ConceptScorer(design=gradcam.Design(segments=0))
+    raw = concept.ConceptScorer(design=concept.Design(segments=0))
     hm = cache_heatmaps(ds, scorer=raw, progress=False, n_jobs=2)
     default = cache_heatmaps(ds, progress=False, n_jobs=2)
     print(f"dataset {ds.name}: {len(samples)} expressions; raw maps: {raw.name} {raw.version}; default: {default.scorer.get('version')}")
@@ -97,10 +97,10 @@ def main(argv=None):
             out['split'][str(h)] = {'n': int((half == h).sum()), 'raw': numbers(sel(r_raw)), 'default': numbers(sel(r_def))}
         save()
         t = time.time()
-        labels = {k: {sc: gradcam.image_segments(im, sc) for sc in (100, 300, 1000, 3000)} for k, im in images.items()}
+        labels = {k: {sc: concept.image_segments(im, sc) for sc in (100, 300, 1000, 3000)} for k, im in images.items()}
         for k, im in images.items(): labels[k].update({f'slic{n}': slic(im, n_segments=n, compactness=10, start_label=0) for n in (100, 200, 400)})
         print(f"segmented {len(images)} images at 4 scales and 3 SLIC sizes: {time.time() - t:.0f} s")
-        pooled = lambda s, key, mix: gradcam.upsample_cam(gradcam.refine_cam(hm.cells[s.id], labels[s.image.id][key], mix, 4), hm.sizes[s.id])
+        pooled = lambda s, key, mix: gradcam.upsample_cam(concept.refine_cam(hm.cells[s.id], labels[s.image.id][key], mix, 4), hm.sizes[s.id])
         for sc in (100, 300, 1000, 3000):
             for mix in (0.3, 0.5, 0.7, 1.0):
                 report(f'segments {sc}, α {mix}', (pooled(s, sc, mix) for s in samples), 'segments', scales=[sc], mix=mix)

@@ -5,7 +5,7 @@ Per code version (a folder put first on PYTHONPATH of a fresh Python process), w
   second = `heatmap(photo, another expression)` right after, on the same photo,
 each without a heatmap cache (so it is the computation, not a disk read), median (and 90th percentile) over the
 bundled photos, the expressions the dataset's own (the photo's first two distinct ones);
-  segmenting = `gradcam.image_segments(photo)` alone (scikit-image's felzenszwalb before, the compiled one after);
+  segmenting = `concept.image_segments(photo)` alone (scikit-image's felzenszwalb before, the compiled one after);
   evaluate = the wall time of `evaluate(ds, 'gradcam', images=SMALL)` with the heatmap cache already warm, once with the
 default workers (the command line's default `--jobs`, `default_workers()`) and once with n_jobs=1. SMALL is the
 first easy and the first medium image (18 expressions), as in nbs/05_sweep.
@@ -26,6 +26,8 @@ def child(args):
     import numpy as np, torch
     torch.set_num_threads(args.threads)
     from refexp_explain import gradcam
+    try: from refexp_explain import concept  # the concept scorer's own module (since #21)
+    except ImportError: concept = gradcam  # older code: it lived in gradcam
     from refexp_explain.data import load_dataset, bundled_dataset_path
     from refexp_explain.evaluation import evaluate, default_workers
     t0 = time.perf_counter()
@@ -41,7 +43,7 @@ def child(args):
         exprs = list(dict.fromkeys(s.expression for s in ds if s.image.id == iid))[:2]
         t = time.perf_counter(); gradcam.heatmap(img, exprs[0], sc); t1 = time.perf_counter()
         gradcam.heatmap(img, exprs[1], sc); t2 = time.perf_counter()
-        gradcam.image_segments(img); t3 = time.perf_counter()
+        concept.image_segments(img); t3 = time.perf_counter()
         rows.append(dict(image=iid, size=list(img.shape[:2]), first=t1 - t, second=t2 - t1, segments=t3 - t2))
     small = [next(i for i, info in ds.images.items() if info.difficulty == d) for d in ('easy', 'medium')]
     cache = gradcam.HeatmapCache(args.cache)

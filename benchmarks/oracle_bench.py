@@ -57,10 +57,10 @@ def main(argv=None):
         out['oracle'][str(g)] = {'iou_top1': float(r[:, 0].mean()), 'n_iou_top1': int(r[:, 0].sum()), 'small': float(r[small, 0].mean()),
                                  'others': float(r[~small, 0].mean()), 'hit1': float(r[:, 1].mean()), 'hit3': float(r[:, 2].mean())}
     if a.no_method: return save()
-    from refexp_explain import gradcam
+    from refexp_explain import gradcam, concept
     from refexp_explain.sweep import cache_heatmaps
     methods = {'default method (Params())': cache_heatmaps(ds, progress=False)}
-    if a.raw: methods['raw maps (segments=0)'] = cache_heatmaps(ds, scorer=gradcam.ConceptScorer(design=gradcam.Design(segments=0)), progress=False)
+    if a.raw: methods['raw maps (segments=0)'] = cache_heatmaps(ds, scorer=concept.ConceptScorer(design=concept.Design(segments=0)), progress=False)
     for label, hm in methods.items(): out['methods'][label] = method_figures(label, ds, hm, area)
     save()
 

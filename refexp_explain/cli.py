@@ -79,7 +79,7 @@ def _known_scorers()->str:
 def _concept_scorer(name:str|None, device:str|None):
     "The concept scorer on the backbone `name` names (None: the default scorer on the default device)."
     if name in (None, 'concept') and device is None: return None
-    from refexp_explain.gradcam import ConceptScorer
+    from refexp_explain.concept import ConceptScorer
     return ConceptScorer(backbone=name.split('-')[1] if name and '-' in name else 'lite0', device=device)
 
 def scorer_from(name:str|None, # a name of `SCORERS` or an hf-KIND:MODEL (None or 'concept': the default)
