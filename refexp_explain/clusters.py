@@ -12,6 +12,7 @@ import cv2
 
 from .regions import Params, FIELDS, reads, ActiveRegions, check_cam, heatmap_colours, active_regions
 from .regions import warm_mask
+from numba import njit
 from .kmeans import xy_scale, features, kmeans_literal, kmeans_exact, kmeans_reduced
 from .kmeans import GridKMeans, best_run, uniform_choice, random_pixels  # (re-exported: the engine's names)
 
@@ -30,7 +31,7 @@ def blur(H:np.ndarray, # H×W×3 float32 colour-mapped heatmap (or any image)
     H = np.ascontiguousarray(H, np.float32)
     return cv2.GaussianBlur(H, (k, k), params.sigma, borderType=cv2.BORDER_REFLECT_101)
 
-# %% ../nbs/03_clusters.ipynb #0f04158d
+# %% ../nbs/03_clusters.ipynb #a52ac4a6
 @reads('t_m')
 def cluster_mask(H_g:np.ndarray, # blurred heatmap, H×W×3
                  params:Params=Params(), # uses t_m
@@ -38,7 +39,7 @@ def cluster_mask(H_g:np.ndarray, # blurred heatmap, H×W×3
     "Pixels of H_g with r > t_m or g > t_m."
     return warm_mask(H_g, params.t_m)
 
-# %% ../nbs/03_clusters.ipynb #caadd3ec
+# %% ../nbs/03_clusters.ipynb #f1802fef
 @reads('features', blur)
 def feature_colours(H_g:np.ndarray, # blurred heatmap, H×W×3 float32
                     params:Params=Params(), # uses features, kernel, sigma
@@ -74,7 +75,7 @@ def background_of(labels:np.ndarray, # int H×W cluster labels
     i = int(np.argmin(mask))  # the first inactive pixel (argmin of a bool array: its first False)
     return -1 if mask.flat[i] else int(labels.flat[i])
 
-# %% ../nbs/03_clusters.ipynb #4b37a3e2
+# %% ../nbs/03_clusters.ipynb #45d4b24f
 class _PartMask:
     "The mask of one part, made on first use from the parts' label image (shared by its heatmap's candidates; picklable)."
     def __init__(self, parts, part, y0, x0, shape):
@@ -106,7 +107,7 @@ class Candidate:
     def __repr__(self):
         return f"Candidate(box={self.box}, activation={self.activation:.3f}, area={self.area}, cluster={self.cluster})"
 
-# %% ../nbs/03_clusters.ipynb #c50689cc
+# %% ../nbs/03_clusters.ipynb #b3a48946
 @reads('w_r', 'w_g')
 def activation_map(H:np.ndarray, # H×W×3 colour-mapped heatmap
                    params:Params=Params(), # uses w_r, w_g
@@ -114,13 +115,13 @@ def activation_map(H:np.ndarray, # H×W×3 colour-mapped heatmap
     "w_r·r + w_g·g per pixel."
     return params.w_r * H[..., 0] + params.w_g * H[..., 1]
 
-# %% ../nbs/03_clusters.ipynb #95d9dbf6
-def _label_parts(labels:np.ndarray, # int32 h×w cluster labels
-                 skip:int, # a label whose pixels belong to no part (the background), or -1
-                 connectivity:int, # 8 or 4
-                 H:np.ndarray, # h×w×3 float32 colour-mapped heatmap
-                 w_r:float, w_g:float, # the activation's weights
-                )->tuple: # (part image int32, 0 = none; per part: cluster, area, x1, y1, x2, y2, Σ activation)
+# %% ../nbs/03_clusters.ipynb #e80735e8
+def _label_parts_reference(labels:np.ndarray, # int32 h×w cluster labels
+                           skip:int, # a label whose pixels belong to no part (the background), or -1
+                           connectivity:int, # 8 or 4
+                           H:np.ndarray, # h×w×3 float32 colour-mapped heatmap
+                           w_r:float, w_g:float, # the activation's weights
+                          )->tuple: # (part image int32, 0 = none; per part: cluster, area, x1, y1, x2, y2, Σ activation)
     "Connected parts of equal label, with each part's cluster, pixel count, box and activation sum."
     from skimage.measure import label
     from scipy.ndimage import find_objects
@@ -137,7 +138,88 @@ def _label_parts(labels:np.ndarray, # int32 h×w cluster labels
     x1, x2 = np.array([s[1].start for s in sl], np.int64), np.array([s[1].stop for s in sl], np.int64)
     return P, cl[1:], area, x1, y1, x2, y2, act_sum
 
-# %% ../nbs/03_clusters.ipynb #625a4956
+# %% ../nbs/03_clusters.ipynb #184978a1
+@njit(cache=True, nogil=True)
+def _find(parent, i):
+    "The root of i's set (halving the path on the way)."
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+@njit(cache=True, nogil=True)
+def _union(parent, a, b):
+    "Join the sets of a and b (the smaller root stays the root); returns the root."
+    ra, rb = _find(parent, a), _find(parent, b)
+    if rb < ra: ra, rb = rb, ra
+    parent[rb] = ra
+    return ra
+
+@njit(cache=True, nogil=True)
+def _provisional_parts(labels, skip, conn8):
+    "The first pass: a provisional part per pixel (0: skipped) and the union-find forest: (P, parent, count)."
+    h, w = labels.shape
+    P, parent, nl = np.zeros((h, w), np.int32), np.empty(h * w + 1, np.int32), 0
+    for y in range(h):
+        for x in range(w):
+            l = labels[y, x]
+            if l == skip: continue
+            left = x > 0 and labels[y, x - 1] == l
+            up = y > 0 and labels[y - 1, x] == l
+            ul = conn8 and y > 0 and x > 0 and labels[y - 1, x - 1] == l
+            ur = conn8 and y > 0 and x + 1 < w and labels[y - 1, x + 1] == l
+            # (up-left touches left and up, up-right touches up: only pairs that do not touch need a union)
+            if up: m = _union(parent, P[y - 1, x], P[y, x - 1]) if left and not ul else P[y - 1, x]
+            elif ul: m = _union(parent, P[y - 1, x - 1], P[y - 1, x + 1]) if ur else P[y - 1, x - 1]
+            elif left: m = _union(parent, P[y, x - 1], P[y - 1, x + 1]) if ur else P[y, x - 1]
+            elif ur: m = P[y - 1, x + 1]
+            else:
+                nl += 1
+                parent[nl], m = nl, nl
+            P[y, x] = m
+    return P, parent, nl
+
+# %% ../nbs/03_clusters.ipynb #702e6f1a
+@njit(cache=True, nogil=True)
+def _part_stats(P, parent, nl, labels, H, wr, wg):
+    "The second pass, in place on P: parts numbered in raster order, and each one's cluster, area, box, Σ activation."
+    h, w = labels.shape
+    num, n = np.zeros(nl + 1, np.int32), 0
+    for i in range(1, nl + 1):
+        if _find(parent, i) == i:
+            n += 1
+            num[i] = n
+    cl, area, act = np.empty(n, np.int64), np.zeros(n, np.int64), np.zeros(n)
+    x1, y1, x2, y2 = np.full(n, w, np.int64), np.full(n, h, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64)
+    for y in range(h):
+        x = 0
+        while x < w:  # runs of one provisional label along the row: their activations added in a local
+            p = P[y, x]
+            if p == 0:
+                x += 1
+                continue
+            q, s = num[_find(parent, p)], x
+            a = act[q - 1]
+            while x < w and P[y, x] == p:
+                P[y, x] = q
+                a += np.float64(wr * H[y, x, 0] + wg * H[y, x, 1])
+                x += 1
+            q -= 1
+            cl[q], area[q], act[q] = labels[y, s], area[q] + x - s, a
+            x1[q], x2[q], y1[q], y2[q] = min(x1[q], s), max(x2[q], x), min(y1[q], y), max(y2[q], y + 1)
+    return P, cl, area, x1, y1, x2, y2, act
+
+def _label_parts(labels:np.ndarray, # int32 h×w cluster labels
+                 skip:int, # a label whose pixels belong to no part (the background), or -1
+                 connectivity:int, # 8 or 4
+                 H:np.ndarray, # h×w×3 float32 colour-mapped heatmap
+                 w_r:float, w_g:float, # the activation's weights
+                )->tuple: # as `_label_parts_reference`
+    "`_label_parts_reference`, compiled: the same parts, numbers, boxes and sums."
+    P, parent, nl = _provisional_parts(np.ascontiguousarray(labels, np.int32), int(skip), connectivity == 8)
+    return _part_stats(P, parent, nl, labels, np.ascontiguousarray(H, np.float32), np.float32(w_r), np.float32(w_g))
+
+# %% ../nbs/03_clusters.ipynb #47efb37d
 def _foreground_window(labels:np.ndarray, background:int)->tuple|None:
     "(y0, x0, y1, x1): the bounding box of the pixels outside the background cluster; None if there are none."
     fg = labels != background
@@ -226,7 +308,7 @@ def run_stages(cam:np.ndarray, # float H×W Grad-CAM heatmap in [0, 1]
     cands = candidates_from_labels(labels, H, params, bg) if regions.k else []
     return Stages(params, np.asarray(cam, np.float32), H, regions, H_g, mask, colours, labels, bg, cands)
 
-# %% ../nbs/03_clusters.ipynb #70389fe9
+# %% ../nbs/03_clusters.ipynb #a1d0e310
 @reads(run_stages)
 def find_candidates(cam:np.ndarray, # float H×W Grad-CAM heatmap in [0, 1] (at the image's size)
                     params:Params=Params(), # the method's constants (`Params()` = the paper's)
@@ -283,7 +365,7 @@ def show_candidates(image:np.ndarray|None, # H×W×3 uint8 photo (None: the heat
     ax.axis('off')
     return ax
 
-# %% ../nbs/03_clusters.ipynb #6170fa99
+# %% ../nbs/03_clusters.ipynb #565b3fd5
 def cluster_image(st:Stages)->np.ndarray:
     "RGB image of the K-means clusters: one colour per cluster, the background cluster grey."
     import matplotlib
