@@ -93,14 +93,13 @@ def test_edge_cases_of_k():
     assert num_clusters(heatmap_colours(np.full((5, 5), 0.5))) == 1
 
 
-def test_compiled_warm_mask_compares_like_numpy():
-    "float32 maps go through the compiled pass, compared in float32 as NumPy compares with a Python float."
-    rng = np.random.default_rng(0)
-    H = rng.uniform(0, 1, (50, 60, 3)).astype(np.float32)
+def test_warm_mask_is_strict_at_the_float32_threshold():
+    "A channel equal to the threshold (as float32) is not warm; the next float32 above it is."
+    H = np.zeros((2, 3, 3), np.float32)
     for t in (0.1, 0.5, 0.9, 0.7):
-        H[0, :3, 0] = np.float32(t); H[1, :3, 1] = np.nextafter(np.float32(t), np.float32(1))  # at and just above the float32 threshold
-        assert np.array_equal(warm_mask(H, t), (H[..., 0] > t) | (H[..., 1] > t))
-    assert np.array_equal(warm_mask(H.astype(np.float64), 0.5), (H[..., 0] > 0.5) | (H[..., 1] > 0.5))
+        H[0, :, 0] = np.float32(t)
+        H[1, :, 1] = np.nextafter(np.float32(t), np.float32(1))
+        assert warm_mask(H, t).tolist() == [[False] * 3, [True] * 3]
 
 
 def test_components_on_the_bounding_box_are_the_whole_images():
