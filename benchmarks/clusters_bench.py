@@ -7,6 +7,7 @@ target gets a candidate with DIoU > 0 among the top 3.
 
     python benchmarks/clusters_bench.py                 # one expression per target for the literal comparison
     python benchmarks/clusters_bench.py --literal-n 0   # skip the (slow) literal runs
+    python benchmarks/clusters_bench.py --parts 336     # accelerated pieces vs their references, A/B, then exit
 Heatmaps come from refexp_explain.gradcam.heatmaps with the default HeatmapCache (computed once, then cached).
 """
 import argparse, json, os, platform, statistics, sys, time
@@ -70,12 +71,50 @@ def stage_split(samples, P):
     print(f"CPU ms per step, median over {len(samples)} heatmaps with long side >= 1000 px (load {os.getloadavg()[0]:.1f}):")
     for k, v in T.items(): print(f"  {k:32s} {statistics.median(v):7.1f}")
 
+def parts_ab(samples, P, reps=3):
+    """The accelerated pieces of stages 2–3 outside the K-means engine against their plain references, alternating per map
+    (which goes first alternates too): the compiled parts labelling vs scikit-image's, and the components of U on the
+    mask's bounding box vs OpenCV on the whole mask. Prints ms per pass over the maps (each the mean of `reps` runs)."""
+    import cv2
+    from refexp_explain.regions import components, warm_mask
+    from refexp_explain.clusters import _label_parts, _label_parts_reference, _foreground_window
+    def whole(m):
+        n, lab, st, _ = cv2.connectedComponentsWithStats(m.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+        return lab, st[1:]
+    T = {}
+    def tm(key, f):
+        t = time.perf_counter()
+        for _ in range(reps): r = f()
+        T[key] = T.get(key, 0.0) + (time.perf_counter() - t) / reps
+        return r
+    for j, (s, img, cam) in enumerate(samples):
+        H, R, H_g, mask, colours = prepare(cam, P)
+        lab = cluster_labels(colours, mask, R.k, P, H_g) if R.k else np.zeros(mask.shape, np.int32)
+        bg = background_of(lab, mask)
+        box = _foreground_window(lab, bg) if bg >= 0 else (0, 0) + lab.shape
+        if box is None: continue
+        win = np.ascontiguousarray(lab[box[0]:box[2], box[1]:box[3]], np.int32)
+        Hw = np.ascontiguousarray(H[box[0]:box[2], box[1]:box[3]], np.float32)
+        U = warm_mask(H, P.t_h)
+        res = {}
+        for side in (('fast', 'reference') if j % 2 else ('reference', 'fast')):
+            f, c = (_label_parts, components) if side == 'fast' else (_label_parts_reference, whole)
+            res[side] = (tm(('parts of the clusters (labelling, stats)', side), lambda: f(win, bg, 8, Hw, P.w_r, P.w_g)),
+                         tm(('components of U', side), lambda: c(U)))
+        for got, want in zip(res['fast'], res['reference']):
+            assert all(np.array_equal(x, y) for x, y in zip(got, want)), s.id
+    print(f"{len(samples)} heatmaps, ms per pass over them (mean of {reps}; load {os.getloadavg()[0]:.1f}); same results:")
+    for name in dict.fromkeys(k for k, _ in T):
+        a, b = T[(name, 'fast')] * 1e3, T[(name, 'reference')] * 1e3
+        print(f"  {name:42s} accelerated {a:7.0f}   reference {b:7.0f}   saves {b - a:6.0f}")
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--literal-n', type=int, default=56, help='heatmaps compared with the literal path (one expression per target, in order); 0: skip')
     ap.add_argument('--reps', type=int, default=3, help='timing repetitions of the fast paths (median taken)')
     ap.add_argument('--samples', type=int, default=0, help='limit the speed and colour comparisons to the first N expressions (0: all)')
     ap.add_argument('--stages', type=int, default=0, help='only print the median CPU ms of each step of find_candidates over the first N heatmaps with a long side >= 1000 px, then exit')
+    ap.add_argument('--parts', type=int, default=0, help='only time the accelerated parts labelling and components of U against their references (A/B) over the first N heatmaps, then exit')
     ap.add_argument('--json', default=None, help='also write the figures to this JSON file')
     a = ap.parse_args(argv)
     ds = load_dataset(bundled_dataset_path()); cache = HeatmapCache()
@@ -88,6 +127,7 @@ def main(argv=None):
         img = ds.image(iid); ss = [s for s in ds if s.image.id == iid]
         for s, cam in zip(ss, heatmaps(img, [s.expression for s in ss], cache=cache)): samples.append((s, img, cam))
     print(f"heatmaps: {len(samples)} ({time.perf_counter() - t0:.1f} s; cache hits {cache.hits}, misses {cache.misses})")
+    if a.parts: return parts_ab(samples[:a.parts], P)
     if a.stages: return stage_split([x for x in samples if max(x[2].shape) >= 1000][:a.stages], P)
     out = {}
     all_samples = samples
