@@ -90,6 +90,17 @@ def first_sense_in(nouns:dict, index:dict, files:dict, ending=None, tagged=False
                   and (ending is None or w.endswith(ending)) and (t > 0 or not tagged))
 
 
+def collective(nouns:dict, index:dict)->list:
+    "Single-word nouns whose two most frequent senses both name a group or an amount ('set', 'pile'; not 'table')."
+    return sorted(w for w, (t, s) in index.items() if '_' not in w and t > 0 and len(s) >= 2
+                  and all(nouns[o]['lex'] in COLLECTIVE for o in s[:2]))
+
+
+def ing_modifiers(index:dict)->list:
+    "-ing words that begin a two-word WordNet noun ('cutting board', 'measuring cup'): gerunds that premodify a noun."
+    return sorted({w.split('_')[0] for w in index if w.count('_') == 1 and w.split('_')[0].endswith('ing')})
+
+
 def degrees(adj:str)->list:
     "An adjective with its comparative and superlative by the regular English rules (big, bigger, biggest; tiny, tinier…)."
     if adj.endswith('e'): stem = adj[:-1]
@@ -159,9 +170,12 @@ def derive(wordnet:Path, synsets:Path)->dict:
         imagenet_wnids=['n' + o for o in offs],
         concepts=concepts(nouns, nindex, offs),
         thing_ing=first_sense_in(nouns, nindex, CONCRETE, ('ing',)),
-        collective=first_sense_in(nouns, nindex, COLLECTIVE, tagged=True),
+        collective=collective(nouns, nindex),
+        ing_modifiers=ing_modifiers(nindex),
+        adverbs=sorted(w for w in read_index(wordnet / 'index.adv') if '_' not in w),
+        adverb_nouns=sorted(w for w in read_index(wordnet / 'index.adv') if '_' not in w and w in nindex),
         verbs=sorted(w for w in vindex if '_' not in w),
-        irregular_verb_forms=sorted({f for f, b in vexc if f != b and '_' not in f and not f.endswith(('s', 'ing'))}),
+        irregular_verb_forms=sorted({f for f, b in vexc if f != b and '_' not in f and not f.endswith('s')}),
         colour_modifiers=colour_modifiers(),
         colours=(colours := colour_words(nouns, nindex, adjs, aindex)),
         colour_things=[w for w in colours if w in nindex and nouns[nindex[w][1][0]]['lex'] in CONCRETE],
