@@ -4,6 +4,8 @@ The split file (e.g. ../shared/data/refexp-real/splits.json) lists image ids und
 on 'tune' only, and 'report' is printed beside it. The gradcam method uses the heatmap cache of $REFEXP_CACHE.
 
 Usage: python benchmarks/halves_bench.py --splits FILE [--methods detector,gradcam] [--json OUT.json] [DATASET]
+       python benchmarks/halves_bench.py --merge OUT.json LABEL FIGS.json   (adds a run's figures under LABEL)
+The figures of the shared reader before and after issue #21 are in benchmarks/results/reader_halves.json.
 """
 import argparse, json
 from pathlib import Path
@@ -17,13 +19,24 @@ def halves(res, splits:dict)->dict:
     out['all'] = res.summary['all']
     return out
 
+def merge(out:str, label:str, figs:str):
+    "Add the figures of one run (a --json file) to the results file `out`: method → label → half → figures."
+    path = Path(out)
+    res = json.loads(path.read_text()) if path.is_file() else {}
+    for m, f in json.loads(Path(figs).read_text()).items(): res.setdefault(m, {})[label] = f
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(res, indent=1, default=str) + '\n')
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('dataset', nargs='?', default=None, help='dataset folder (default: the bundled refexp-real)')
-    ap.add_argument('--splits', required=True, help="JSON file of image-id lists under 'tune' and 'report'")
+    ap.add_argument('--splits', default=None, help="JSON file of image-id lists under 'tune' and 'report' (required)")
     ap.add_argument('--methods', default='detector', help='comma-separated evaluation methods (default: detector)')
     ap.add_argument('--json', default=None, help='also write the figures here')
+    ap.add_argument('--merge', nargs=3, metavar=('OUT', 'LABEL', 'FIGS'), help='add the figures of FIGS to OUT under LABEL')
     a = ap.parse_args(argv)
+    if a.merge: return merge(*a.merge)
+    if not a.splits: ap.error('--splits is required')
     import pandas as pd
     from refexp_explain.data import load_dataset, bundled_dataset_path
     from refexp_explain.evaluation import evaluate

@@ -31,10 +31,11 @@ def test_parse_head_noun_and_relations():
     assert p.noun == 'woman' and p.colours == ('red',)
 
 def test_reader_light_heads_and_hyphens():
-    "A light head noun defers to the word before it; hyphenated words stay whole (so 'see-through' starts no relation)."
-    from refexp_explain.concept import words, READER_VERSION
-    assert parse("measuring spoon set to the left of the ice cube tray").noun == 'spoon'
-    assert parse("the little space shuttle model on the right").noun == 'shuttle' and parse("a pack").noun == 'pack'
+    "A collective head noun defers to the word before it; hyphenated words stay whole ('see-through' starts no relation)."
+    from refexp_explain.concept import READER_VERSION
+    from refexp_explain.language import words, parse as language_parse
+    assert parse is language_parse  # the scorer reads with the one reader
+    assert parse("measuring spoon set to the left of the ice cube tray").noun == 'spoon' and parse("a pack").noun == 'pack'
     p = parse("see-through container with a blue cap near the salt")
     assert p.noun == 'container' and p.head[-2:] == ('see-through', 'container')
     assert words("Dark-haired girl's t-shirt") == ['dark-haired', "girl's", 't-shirt'] and words("a - b") == ['a', 'b']
@@ -47,7 +48,7 @@ def test_reader_open_compound_adjectives():
     assert parse("a long haired cat sitting on the mat").noun == 'cat'
     assert parse("the mug shaped like an owl").noun == 'mug'
     p = parse("cream coloured jug with a blue lid")
-    assert p.noun == 'jug' and p.head == ('cream', 'coloured', 'jug') and p.colours == ('white', 'blue')  # cream: a white
+    assert p.noun == 'jug' and p.head == ('cream', 'coloured', 'jug') and p.colours == ('blue',)  # cream: a food first
     assert parse("the car parked by the tree").noun == 'car'  # a participle still starts a relation
 
 
@@ -122,3 +123,12 @@ def test_photo_memo_keeps_features_and_segments_and_is_bounded(ds):
     assert np.array_equal(h2, heatmap(img, 'the bicycle on the left', fresh)) and np.array_equal(h1, heatmap(img, 'the dog', fresh))
     for iid in list(ds.images)[1:PHOTO_MEMO + 2]: sc.segments(ds.image(iid))
     assert len(sc._photos) == PHOTO_MEMO and image_digest(img) not in sc._photos  # bounded: the least recently used photo went
+
+
+def test_concepts_from_wordnet_or_by_hand():
+    "The broader concepts come from WordNet by default; the hand-written list stays as a measured alternative."
+    from refexp_explain.concept import concept_groups, _vocabulary
+    g, h = concept_groups(), concept_groups('hand')
+    assert g['dog'] == h['dog'] and {'vegetable', 'furniture', 'container'} <= set(g)
+    with pytest.raises(ValueError, match='concept source'): concept_groups('other')
+    assert _vocabulary(Design())[1] != _vocabulary(Design(concept_source='hand'))[1]
