@@ -915,6 +915,7 @@ def _compute_sample(self:Explorer, req, stale):
 
 @patch
 def _show_sample(self:Explorer, req, res):
+    "Show a computed sample view: its four panels and its table."
     if res is None: return
     self.view, pngs = res
     for n, p in self.panels.items(): p.value = pngs[n]
@@ -935,6 +936,7 @@ def _compute_dataset(self:Explorer, params, stale):
 
 @patch
 def _show_dataset(self:Explorer, params, res):
+    "Show a computed dataset table, its bars and the time it took."
     if res is None: return
     self.table, png, dt = res
     self.table_out.value = table_html(self.table, self.k)
@@ -943,6 +945,7 @@ def _show_dataset(self:Explorer, params, res):
 
 @patch
 def _show_error(self:Explorer, req, e):
+    "Show a worker's error in the status line."
     self.status.value = f"<span style='color:#c00'>error: {html.escape(type(e).__name__)}: {html.escape(str(e))}</span>"
 
 @patch
