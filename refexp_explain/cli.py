@@ -263,12 +263,15 @@ def _add_scorer_args(p:argparse.ArgumentParser):
     p.add_argument('--layer', metavar='PATH', help=_LAYER_HELP)
 
 # %% ../nbs/09_cli.ipynb #b78b796f
+def _subcommand(sub, name:str, what:str, description:str, example:str)->argparse.ArgumentParser:
+    "A command's parser: its one-line help, its description, an example."
+    return sub.add_parser(name, help=what, description=description, epilog=f'example: {PROG} {example}')
+
 def _add_evaluate(sub):
     "The `evaluate` command's parser."
-    e = sub.add_parser('evaluate', help='evaluate a method on a dataset and write a results folder',
-                       description='Evaluate a method on a referring-expression dataset; write results.json, '
-                                   'records.csv, report.md and figures; print the summary.',
-                       epilog='example: refexp-explain evaluate --compare centre --set kernel=15')
+    e = _subcommand(sub, 'evaluate', 'evaluate a method on a dataset and write a results folder',
+                    'Evaluate a method on a referring-expression dataset; write results.json, records.csv, report.md '
+                    'and figures; print the summary.', 'evaluate --compare centre --set kernel=15')
     e.add_argument('dataset', nargs='?', metavar='DATASET',
                    help='dataset folder holding annotations.json (default: the bundled data/refexp-real)')
     e.add_argument('--out', default='results', metavar='DIR', help='output folder (default: results/)')
@@ -295,10 +298,9 @@ def _add_evaluate(sub):
 
 def _add_locate(sub):
     "The `locate` command's parser."
-    l = sub.add_parser('locate', help='find the regions an expression describes in one image',
-                       description='Print the ranked candidate boxes of EXPRESSION on IMAGE as JSON and write a '
-                                   'figure (boxes, heatmap, clusters).',
-                       epilog='example: refexp-explain locate photo.jpg "the dog on the left" --out dog.png')
+    l = _subcommand(sub, 'locate', 'find the regions an expression describes in one image',
+                    'Print the ranked candidate boxes of EXPRESSION on IMAGE as JSON and write a figure (boxes, '
+                    'heatmap, clusters).', 'locate photo.jpg "the dog on the left" --out dog.png')
     l.add_argument('image', metavar='IMAGE', help='image file')
     l.add_argument('expression', metavar='EXPRESSION', help='the referring expression (quote it)')
     l.add_argument('--out', default='results/locate.png', metavar='FIG.png',
