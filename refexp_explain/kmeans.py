@@ -476,16 +476,6 @@ def _pixels(b, keep, nk, c, cn, G, cst, start, X, PR, PC, out, e):
     return e
 
 # %% ../nbs/02a_kmeans.ipynb #a2e6967e
-@njit(cache=True, nogil=True, inline='always')
-def _visit(lev, b, cand, nc, keep, off, nlev, tests, grid, out, e):
-    "Block b of level lev: (0 if empty; 1 if one candidate owns it, added whole; else its survivors, in keep), inertia."
-    g = off[lev] + b
-    if grid[0][g] == 0: return 0, e
-    c, cn, mid, half, G, Ga, cst, dup = tests
-    ks, nk = _survivors(g, cand, nc, keep, c, cn, mid, half, G, Ga, cst, dup)
-    if nk == 1: e = _whole(g, b, lev, nlev, ks, c, cn, grid, out, e)
-    return nk, e
-
 @njit(cache=True, nogil=True)
 def _filter_pass(c, # K×5 centres
                  n, S, Q, mid, half, off, nb0, start, X, PR, PC, n0, # the grid (`GridKMeans._grid`)
@@ -502,17 +492,28 @@ def _filter_pass(c, # K×5 centres
     nlev = len(off) - 1  # three (`_LEVELS`): the walk below is written out for them
     if nlev != 3: raise ValueError("_filter_pass walks exactly three block levels")
     c0, c1, c2 = np.empty(K, np.int64), np.empty(K, np.int64), np.empty(K, np.int64)  # each level's survivors
-    grid, out, tests = (n, S, Q, start, PR, PC), (W, Sm, lab, want_lab, want_inertia), (c, cn, mid, half, G, Ga, cst, dup)
+    grid, out = (n, S, Q, start, PR, PC), (W, Sm, lab, want_lab, want_inertia)
     allk, e = np.arange(K), 0.0
-    for b0 in range(nb0):
-        n0k, e = _visit(0, b0, allk, K, c0, off, nlev, tests, grid, out, e)
-        if n0k < 2: continue
+    for b0 in range(nb0):  # (the three levels written out: a helper for the visit of a block made the passes 2× slower)
+        g0 = off[0] + b0
+        if n[g0] == 0: continue
+        ks, n0k = _survivors(g0, allk, K, c0, c, cn, mid, half, G, Ga, cst, dup)
+        if n0k == 1:
+            e = _whole(g0, b0, 0, nlev, ks, c, cn, grid, out, e)
+            continue
         for b1 in range(b0 * 16, b0 * 16 + 16):
-            n1k, e = _visit(1, b1, c0, n0k, c1, off, nlev, tests, grid, out, e)
-            if n1k < 2: continue
+            g1 = off[1] + b1
+            if n[g1] == 0: continue
+            ks, n1k = _survivors(g1, c0, n0k, c1, c, cn, mid, half, G, Ga, cst, dup)
+            if n1k == 1:
+                e = _whole(g1, b1, 1, nlev, ks, c, cn, grid, out, e)
+                continue
             for b2 in range(b1 * 16, b1 * 16 + 16):
-                n2k, e = _visit(2, b2, c1, n1k, c2, off, nlev, tests, grid, out, e)
-                if n2k > 1: e = _pixels(b2, c2, n2k, c, cn, G, cst, start, X, PR, PC, out, e)
+                g2 = off[2] + b2
+                if n[g2] == 0: continue
+                ks, n2k = _survivors(g2, c1, n1k, c2, c, cn, mid, half, G, Ga, cst, dup)
+                if n2k == 1: e = _whole(g2, b2, 2, nlev, ks, c, cn, grid, out, e)
+                else: e = _pixels(b2, c2, n2k, c, cn, G, cst, start, X, PR, PC, out, e)
     W[k0] += n0
     return e + n0 * cn[k0], k0
 
