@@ -55,7 +55,7 @@ def wordnet_concepts()->dict:
     return {noun: tuple(idx) for noun, idx in lexicon()['concepts'].items()}
 
 @lru_cache(None)
-def concept_groups(source:str='wordnet', # 'wordnet': `wordnet_concepts`; 'hand': the hand-written `assets/concepts.json`
+def concept_groups(source:str='hand', # 'hand': `assets/concepts.json`; 'wordnet': `wordnet_concepts`
                   )->dict: # noun → sorted tuple of ImageNet class indices
     "Broader concepts of the vocabulary."
     if source == 'wordnet': return wordnet_concepts()
@@ -171,7 +171,7 @@ class Design:
     beta:float = 0.5  # weight of the head noun's similarity in 'noun' mode
     synonyms:bool = True  # match every WordNet synonym of a class, not just its first name
     concepts:bool = True  # add the broader concepts (section 1)
-    concept_source:str = 'wordnet'  # 'wordnet': derived from WordNet; 'hand': the hand-written assets/concepts.json
+    concept_source:str = 'hand'  # 'hand': assets/concepts.json; 'wordnet': derived from WordNet (measured worse)
     top_k:int = 5  # vocabulary entries kept per expression
     tau:float = 0.05  # softmax temperature over their similarities
     combine:str = 'logmix'  # 'mixlog': Σ r log P(e); 'logmix': log Σ r P(e), the log-probability of the mixture

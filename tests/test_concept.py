@@ -126,9 +126,9 @@ def test_photo_memo_keeps_features_and_segments_and_is_bounded(ds):
 
 
 def test_concepts_from_wordnet_or_by_hand():
-    "The broader concepts come from WordNet by default; the hand-written list stays as a measured alternative."
+    "The hand-written concepts are the default; the WordNet-derived ones are the measured alternative."
     from refexp_explain.concept import concept_groups, _vocabulary
-    g, h = concept_groups(), concept_groups('hand')
+    g, h = concept_groups('wordnet'), concept_groups()
     assert g['dog'] == h['dog'] and {'vegetable', 'furniture', 'container'} <= set(g)
     with pytest.raises(ValueError, match='concept source'): concept_groups('other')
-    assert _vocabulary(Design())[1] != _vocabulary(Design(concept_source='hand'))[1]
+    assert _vocabulary(Design())[1] != _vocabulary(Design(concept_source='wordnet'))[1]
