@@ -69,7 +69,7 @@ def test_imagenet_classes_are_wordnet_synsets():
 
 
 def test_broader_nouns_cover_their_classes():
-    from refexp_explain.gradcam import imagenet_classes
+    from refexp_explain.concept import imagenet_classes
     names = [c[0] for c in imagenet_classes()]
     cov = L.lexicon()['concepts']
     assert {'broccoli', 'cauliflower'} <= {names[i] for i in cov['vegetable']}
