@@ -11,6 +11,8 @@ from typing import Any, Callable
 import numpy as np
 import cv2
 
+from . import _kernels
+
 CHOICES = {  # allowed values of the fields with a fixed set (colormap: the names of gradcam.COLORMAPS)
     'init': ('random', 'k-means++'),
     'features': ('heatmap', 'image'),
@@ -32,8 +34,8 @@ def _colormap_names(name:str|None=None)->tuple:
 _TRUE, _FALSE = ('1', 'true', 'yes', 'on', 'y', 't'), ('0', 'false', 'no', 'off', 'n', 'f')
 
 # %% auto #0
-__all__ = ['CHOICES', 'FIELDS', 'PRESETS', 'RANGES', 'Params', 'reads', 'ReadLog', 'check_cam', 'heatmap_colours', 'warm_mask',
-           'ActiveRegions', 'components', 'active_regions', 'num_clusters']
+__all__ = ['CHOICES', 'FIELDS', 'PRESETS', 'RANGES', 'Params', 'reads', 'ReadLog', 'check_cam', 'heatmap_colours',
+           'warm_mask_reference', 'warm_mask', 'ActiveRegions', 'components', 'active_regions', 'num_clusters']
 
 # %% ../nbs/02_regions.ipynb #da1d9853
 @dataclass(frozen=True)
@@ -206,11 +208,19 @@ def heatmap_colours(cam:np.ndarray, # H×W heatmap in [0, 1]
     from refexp_explain.gradcam import colormap
     return colormap(check_cam(cam), params.colormap)
 
+def warm_mask_reference(H:np.ndarray, # H×W×3 RGB in [0, 1]
+                        t:float, # threshold
+                       )->np.ndarray: # bool H×W
+    "Pixels whose red or green channel exceeds `t` (NumPy)."
+    return (H[..., 0] > t) | (H[..., 1] > t)
+
 def warm_mask(H:np.ndarray, # H×W×3 RGB in [0, 1]
               t:float, # threshold
              )->np.ndarray: # bool H×W
-    "Pixels whose red or green channel exceeds `t`."
-    return (H[..., 0] > t) | (H[..., 1] > t)
+    "Pixels whose red or green channel exceeds `t`: `warm_mask_reference`, compiled for float32 colours (`_kernels.warm`)."
+    if isinstance(H, np.ndarray) and H.dtype == np.float32 and H.ndim == 3 and H.shape[2] == 3:
+        return _kernels.warm(np.ascontiguousarray(H), np.float32(t))  # float32 comparison, as NumPy's with a Python float
+    return warm_mask_reference(H, t)
 
 # %% ../nbs/02_regions.ipynb #971b5025
 @dataclass(frozen=True, eq=False)
