@@ -1,7 +1,7 @@
 """Stage 1's compiled kernels (refexp_explain._kernels) against their plain references, A/B in one run.
 
 For the bundled benchmark's maps, per pass over the dataset (336 maps; 35 photos for the segmentation):
-  jet        gradcam.gradcam_jet (compiled) vs gradcam.gradcam_jet_reference (NumPy), on every full-size map;
+  warm       regions.warm_mask (compiled) vs regions.warm_mask_reference (NumPy), at T_h 0.9 on every map's colours;
   upsample   gradcam.upsample_cam (compiled) vs gradcam.upsample_reference (PyTorch interpolate + min–max);
   segments   concept.felzenszwalb (compiled) vs skimage.segmentation.felzenszwalb, on every photo (--photos N).
 Each pair alternates over --rounds rounds; the median seconds per pass, the saving, and whether the outputs agree are
@@ -49,9 +49,10 @@ def main():
     print(f"load average {os.getloadavg()[0]:.1f}; {len(ids)} maps, {a.rounds} rounds, {a.threads} threads")
     close = lambda x, y: np.abs(x - y).max() <= 2.4e-7
     ab('upsample', gradcam.upsample_cam, lambda c, s: gradcam.upsample_reference(c[None], s)[0], cells, a.rounds, close)
-    full = [(gradcam.upsample_cam(c, s),) for c, s in cells]
+    full = [(gradcam.colormap(gradcam.upsample_cam(c, s)), 0.9) for c, s in cells]
     same = lambda x, y: np.array_equal(x, y)
-    ab('jet', gradcam.gradcam_jet, gradcam.gradcam_jet_reference, full, a.rounds, same)
+    from refexp_explain.regions import warm_mask, warm_mask_reference
+    ab('warm', warm_mask, warm_mask_reference, full, a.rounds, same)
     if a.photos:
         from skimage.segmentation import felzenszwalb as reference
         photos = [(ds.image(i), 300., 0.8, 50) for i in list(ds.images)[:a.photos]]  # all at most 1024 px a side

@@ -19,26 +19,18 @@ from .data import load_image
 from . import _kernels
 
 # %% auto #0
-__all__ = ['COLORMAPS', 'FLAT', 'CACHE_FORMAT', 'gradcam_jet_reference', 'gradcam_jet', 'opencv_jet', 'mpl_jet', 'colormap',
-           'threshold_intervals', 'gradcam_cells', 'upsample_reference', 'upsample_cam', 'grad_cam', 'resolve_device',
-           'torch_threads', 'Scorer', 'image_digest', 'cache_root', 'check_entry', 'CacheWriteWarning', 'HeatmapCache',
-           'stored_shape', 'default_scorer', 'stored_maps', 'heatmap_cells', 'heatmaps', 'heatmap']
+__all__ = ['COLORMAPS', 'FLAT', 'CACHE_FORMAT', 'gradcam_jet', 'opencv_jet', 'mpl_jet', 'colormap', 'threshold_intervals',
+           'gradcam_cells', 'upsample_reference', 'upsample_cam', 'grad_cam', 'resolve_device', 'torch_threads',
+           'Scorer', 'image_digest', 'cache_root', 'check_entry', 'CacheWriteWarning', 'HeatmapCache', 'stored_shape',
+           'default_scorer', 'stored_maps', 'heatmap_cells', 'heatmaps', 'heatmap']
 
 # %% ../nbs/01_gradcam.ipynb #1a9424ee
-def gradcam_jet_reference(cam:np.ndarray, # heatmap (any shape) in [0, 1]
-                         )->np.ndarray: # cam.shape + (3,) float32 RGB in [0, 1]
-    "The original Grad-CAM code's jet in NumPy: clipped lines r = 4v − 2, g = min(4v, 4 − 4v), b = 2 − 4v."
+def gradcam_jet(cam:np.ndarray, # heatmap (any shape) in [0, 1]
+               )->np.ndarray: # cam.shape + (3,) float32 RGB in [0, 1]
+    "The original Grad-CAM jet (ramprs/grad-cam `to_heatmap`): r = 4v − 2, g = min(4v, 4 − 4v), b = 2 − 4v, clipped."
     v4 = np.clip(np.asarray(cam, np.float32), 0, 1) * np.float32(4)
     r, g, b = np.clip(v4 - 2, 0, 1), np.clip(np.minimum(v4, 4 - v4), 0, 1), np.clip(2 - v4, 0, 1)
     return np.stack([r, g, b], -1)
-
-# %% ../nbs/01_gradcam.ipynb #ab41eba7
-def gradcam_jet(cam:np.ndarray, # H×W heatmap in [0, 1]
-               )->np.ndarray: # H×W×3 float32 RGB in [0, 1]
-    "The original Grad-CAM code's jet (ramprs/grad-cam `utils.to_heatmap`), compiled for H×W maps."
-    cam = np.asarray(cam, np.float32)
-    if cam.ndim == 2: return _kernels.jet_lines(np.ascontiguousarray(cam))
-    return gradcam_jet_reference(cam)
 
 # %% ../nbs/01_gradcam.ipynb #08cc355b
 def opencv_jet(cam:np.ndarray, # H×W heatmap in [0, 1]

@@ -217,9 +217,9 @@ def warm_mask_reference(H:np.ndarray, # H×W×3 RGB in [0, 1]
 def warm_mask(H:np.ndarray, # H×W×3 RGB in [0, 1]
               t:float, # threshold
              )->np.ndarray: # bool H×W
-    "Pixels whose red or green channel exceeds `t`: `warm_mask_reference`, compiled for float32 colours (`_kernels.warm`)."
+    "Pixels whose red or green channel exceeds `t`: `warm_mask_reference`, compiled for float32 colours."
     if isinstance(H, np.ndarray) and H.dtype == np.float32 and H.ndim == 3 and H.shape[2] == 3:
-        return _kernels.warm(np.ascontiguousarray(H), np.float32(t))  # float32 comparison, as NumPy's with a Python float
+        return _kernels.warm(np.ascontiguousarray(H), np.float32(t))  # in float32, as NumPy compares
     return warm_mask_reference(H, t)
 
 # %% ../nbs/02_regions.ipynb #971b5025
