@@ -7,7 +7,7 @@ For the bundled benchmark's maps, per pass over the dataset (336 maps; 35 photos
 Each pair alternates over --rounds rounds; the median seconds per pass, the saving, and whether the outputs agree are
 printed. A kernel earns its place when it saves more than about 10 ms per pass (issue 21).
 
-    python benchmarks/kernels_bench.py [--rounds 3] [--photos 35] [--threads 2]
+    python benchmarks/kernels_bench.py [--rounds 7] [--photos 35] [--threads 2]
 The stored maps come from the heatmap cache ($REFEXP_CACHE); the first run fills it (minutes).
 """
 import argparse, os, statistics, time
@@ -21,9 +21,13 @@ def timed(f, *args):
 def ab(name, fast, ref, items, rounds, agree):
     "Alternate the two versions over the items `rounds` times: (median s per pass of each, whether outputs agree)."
     tf, tr, ok = [], [], True
-    for _ in range(rounds):
-        a = [timed(fast, *it) for it in items]
-        b = [timed(ref, *it) for it in items]
+    for r in range(rounds):  # the order alternates: the first of a round pays for fresh memory
+        if r % 2 == 0:
+            a = [timed(fast, *it) for it in items]
+            b = [timed(ref, *it) for it in items]
+        else:
+            b = [timed(ref, *it) for it in items]
+            a = [timed(fast, *it) for it in items]
         tf.append(sum(t for t, _ in a))
         tr.append(sum(t for t, _ in b))
         ok = ok and all(agree(x, y) for (_, x), (_, y) in zip(a, b))
@@ -33,7 +37,7 @@ def ab(name, fast, ref, items, rounds, agree):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--rounds', type=int, default=3)
+    ap.add_argument('--rounds', type=int, default=7)
     ap.add_argument('--photos', type=int, default=35, help='photos segmented per pass (0: skip)')
     ap.add_argument('--threads', type=int, default=2)
     a = ap.parse_args()
