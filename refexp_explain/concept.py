@@ -18,7 +18,6 @@ import torch.nn.functional as F
 from fastcore.basics import patch
 
 import refexp_explain as _pkg
-from .data import load_image
 from .gradcam import cache_root, image_digest, resolve_device, torch_threads, upsample_cam
 from . import _kernels
 from .language import AXES, READER_VERSION, Parsed, lexicon, parse, sentence_encoder
