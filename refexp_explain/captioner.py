@@ -4,7 +4,7 @@
 
 # %% ../nbs/07_captioner.ipynb #9ead688f
 from __future__ import annotations
-import hashlib, json, math, os, re, time, unicodedata
+import hashlib, json, math, re, time, unicodedata
 from collections import Counter
 from dataclasses import dataclass, asdict, field
 from functools import lru_cache

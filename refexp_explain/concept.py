@@ -6,7 +6,7 @@
 from __future__ import annotations
 import hashlib, json, threading
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Sequence
